@@ -1,0 +1,133 @@
+//! Reference returns (random and expert policy means) that define normalised scores, computed
+//! by qtbench's own policies on its own environments, as D4RL computed `infos.py`.
+
+use std::collections::HashMap;
+use std::sync::{Mutex, OnceLock};
+
+use qtbench_envs::{make, make_maze2d, Env, EnvError};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::format::ReferenceScores;
+use crate::maze2d::WaypointController;
+
+/// Episodes averaged for each reference mean by default.
+pub const REFERENCE_EPISODES: usize = 200;
+/// Seed of the first reference episode; far from the small seeds used for evaluation.
+pub const REFERENCE_SEED: u64 = 1_000_003;
+
+/// Runs one episode from `reset(seed)` to truncation or termination; returns its return.
+pub fn run_episode(
+    env: &mut dyn Env,
+    seed: u64,
+    policy: &mut dyn FnMut(&[f32]) -> Vec<f32>,
+) -> Result<f64, EnvError> {
+    let mut obs = env.reset(Some(seed));
+    let mut total = 0.0f64;
+    loop {
+        let step = env.step(&policy(&obs))?;
+        total += step.reward as f64;
+        if step.terminated || step.truncated {
+            return Ok(total);
+        }
+        obs = step.observation;
+    }
+}
+
+/// Mean return of the uniform-random policy over `episodes` episodes seeded `seed, seed+1, …`.
+pub fn random_policy_return(
+    env: &mut dyn Env,
+    episodes: usize,
+    seed: u64,
+) -> Result<f64, EnvError> {
+    let space = env.action_space();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut policy = |_: &[f32]| -> Vec<f32> {
+        (0..space.dim())
+            .map(|i| rng.random_range(space.low[i]..=space.high[i]))
+            .collect()
+    };
+    mean_return(env, episodes, seed, &mut policy)
+}
+
+fn mean_return(
+    env: &mut dyn Env,
+    episodes: usize,
+    seed: u64,
+    policy: &mut dyn FnMut(&[f32]) -> Vec<f32>,
+) -> Result<f64, EnvError> {
+    let mut sum = 0.0;
+    for i in 0..episodes {
+        sum += run_episode(env, seed + i as u64, policy)?;
+    }
+    Ok(sum / episodes.max(1) as f64)
+}
+
+/// Mean return of the planner + waypoint controller driving to the maze's fixed goal.
+pub fn maze2d_expert_return(env_id: &str, episodes: usize, seed: u64) -> Result<f64, EnvError> {
+    let mut env = make_maze2d(env_id)?;
+    let layout = env.layout().clone();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
+    let mut controller = WaypointController::new(&layout);
+    let mut sum = 0.0;
+    for i in 0..episodes {
+        let mut obs = env.reset(Some(seed + i as u64));
+        controller.set_target(&layout, [obs[0], obs[1]], layout.goal(), &mut rng);
+        loop {
+            let (action, _) = controller.act([obs[0], obs[1]], [obs[2], obs[3]]);
+            let step = env.step(&action)?;
+            sum += step.reward as f64;
+            if step.truncated || step.terminated {
+                break;
+            }
+            obs = step.observation;
+        }
+    }
+    Ok(sum / episodes.max(1) as f64)
+}
+
+/// Computes the reference scores of an environment with `episodes` episodes per policy.
+pub fn compute_reference_scores(
+    env_id: &str,
+    episodes: usize,
+    seed: u64,
+) -> Result<ReferenceScores, EnvError> {
+    let mut env = make(env_id)?;
+    let random = random_policy_return(env.as_mut(), episodes, seed)?;
+    let expert = if env_id.starts_with("maze2d-") {
+        maze2d_expert_return(env_id, episodes, seed)?
+    } else {
+        return Err(EnvError::UnknownId {
+            id: env_id.to_string(),
+            known: qtbench_envs::ids(),
+        });
+    };
+    Ok(ReferenceScores {
+        random,
+        expert,
+        episodes,
+        seed,
+    })
+}
+
+/// The reference scores of an environment under the standard protocol
+/// ([`REFERENCE_EPISODES`] episodes from [`REFERENCE_SEED`]), computed once per process.
+pub fn reference_scores(env_id: &str) -> Result<ReferenceScores, EnvError> {
+    static CACHE: OnceLock<Mutex<HashMap<String, ReferenceScores>>> = OnceLock::new();
+    let cache = CACHE.get_or_init(Default::default);
+    if let Some(scores) = cache.lock().expect("cache lock").get(env_id) {
+        return Ok(*scores);
+    }
+    let scores = compute_reference_scores(env_id, REFERENCE_EPISODES, REFERENCE_SEED)?;
+    cache
+        .lock()
+        .expect("cache lock")
+        .insert(env_id.to_string(), scores);
+    Ok(scores)
+}
+
+/// D4RL-style normalised score, 100·(R − random)/(expert − random), under the standard
+/// reference protocol.
+pub fn normalized_score(env_id: &str, episode_return: f64) -> Result<f64, EnvError> {
+    Ok(reference_scores(env_id)?.normalize(episode_return))
+}

@@ -1,0 +1,211 @@
+//! The loader must reject every kind of damaged dataset with an error naming file and problem.
+
+use std::fs;
+use std::path::Path;
+
+use qtbench_datasets::format::{
+    sha256_hex, GeneratorInfo, Manifest, ReferenceScores, TrajectorySplit, DATA_FILE,
+    FORMAT_VERSION, MANIFEST_FILE,
+};
+use qtbench_datasets::{load, save, DatasetError, Transitions};
+
+fn sample_transitions(n: usize) -> Transitions {
+    let mut data = Transitions::new(4, 2);
+    for t in 0..n {
+        let x = t as f32 * 0.01 + 1.0;
+        data.observations.extend([x, 2.0, 0.1, -0.1]);
+        data.next_observations.extend([x + 0.01, 2.0, 0.1, -0.1]);
+        data.actions.extend([0.5, -0.5]);
+        data.rewards.push((t % 3) as f32);
+        data.terminals.push(false);
+        data.timeouts.push(t % 10 == 9);
+        data.goal_switches.push(t % 4 == 3);
+        data.goals.extend([1.0, 1.0]);
+    }
+    data
+}
+
+fn manifest(n: usize) -> Manifest {
+    Manifest {
+        format_version: FORMAT_VERSION,
+        dataset: "test-v0".into(),
+        env_id: "maze2d-umaze-v1".into(),
+        generator: GeneratorInfo {
+            name: "hand-made".into(),
+            params: serde_json::json!({}),
+        },
+        seed: 0,
+        transitions: n,
+        observation_dim: 4,
+        action_dim: 2,
+        episodes: 1,
+        goal_segments: 1,
+        trajectory_split: TrajectorySplit::GoalSwitches,
+        reference_scores: ReferenceScores {
+            random: 1.0,
+            expert: 11.0,
+            episodes: 1,
+            seed: 0,
+        },
+        data_file: String::new(),
+        sha256: String::new(),
+        created_by: "test".into(),
+    }
+}
+
+fn saved(dir: &Path, data: &Transitions) {
+    save(dir, manifest(data.len()), data).unwrap();
+}
+
+fn rewrite_manifest(dir: &Path, edit: impl FnOnce(&mut serde_json::Value)) {
+    let path = dir.join(MANIFEST_FILE);
+    let mut value: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(&path).unwrap()).unwrap();
+    edit(&mut value);
+    fs::write(path, serde_json::to_string(&value).unwrap()).unwrap();
+}
+
+#[test]
+fn round_trip_is_exact_and_checksummed() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = sample_transitions(50);
+    saved(dir.path(), &data);
+    let loaded = load(dir.path()).unwrap();
+    assert_eq!(loaded.transitions, data);
+    assert_eq!(loaded.manifest.transitions, 50);
+    let bytes = fs::read(dir.path().join(DATA_FILE)).unwrap();
+    assert_eq!(loaded.manifest.sha256, sha256_hex(&bytes));
+    // Trajectories under the manifest's split (goal switches or timeouts).
+    let ranges = loaded.trajectories();
+    assert_eq!(ranges[0], 0..4);
+    assert_eq!(ranges.last().unwrap().end, 50);
+    assert_eq!(
+        loaded.transitions.trajectories(TrajectorySplit::Timeouts)[0],
+        0..10
+    );
+    // No partial files are left behind.
+    let names: Vec<_> = fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names.len(), 2, "{names:?}");
+}
+
+#[test]
+fn a_flipped_byte_fails_the_checksum() {
+    let dir = tempfile::tempdir().unwrap();
+    saved(dir.path(), &sample_transitions(20));
+    let path = dir.path().join(DATA_FILE);
+    let mut bytes = fs::read(&path).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0x01;
+    fs::write(&path, bytes).unwrap();
+    let err = load(dir.path()).unwrap_err();
+    assert!(matches!(err, DatasetError::Checksum { .. }), "{err}");
+    assert!(err.to_string().contains("data.npz") && err.to_string().contains("checksum"));
+}
+
+#[test]
+fn a_truncated_file_is_rejected_even_with_a_matching_checksum() {
+    let dir = tempfile::tempdir().unwrap();
+    saved(dir.path(), &sample_transitions(20));
+    let path = dir.path().join(DATA_FILE);
+    let bytes = fs::read(&path).unwrap();
+    let truncated = &bytes[..bytes.len() * 2 / 3];
+    fs::write(&path, truncated).unwrap();
+    assert!(matches!(
+        load(dir.path()).unwrap_err(),
+        DatasetError::Checksum { .. }
+    ));
+    // Someone "fixed" the checksum: the archive itself is still broken.
+    let sha = sha256_hex(truncated);
+    rewrite_manifest(dir.path(), |m| m["sha256"] = sha.into());
+    let err = load(dir.path()).unwrap_err();
+    assert!(matches!(err, DatasetError::Npz { .. }), "{err}");
+}
+
+#[test]
+fn manifest_and_data_shapes_must_agree() {
+    let dir = tempfile::tempdir().unwrap();
+    saved(dir.path(), &sample_transitions(20));
+    rewrite_manifest(dir.path(), |m| m["transitions"] = 21.into());
+    let err = load(dir.path()).unwrap_err();
+    match &err {
+        DatasetError::Shape {
+            key,
+            expected,
+            found,
+            ..
+        } => {
+            assert_eq!(key, "observations");
+            assert_eq!(
+                (expected.as_slice(), found.as_slice()),
+                (&[21u64, 4][..], &[20u64, 4][..])
+            );
+        }
+        other => panic!("expected a shape error, got {other}"),
+    }
+    rewrite_manifest(dir.path(), |m| {
+        m["transitions"] = 20.into();
+        m["action_dim"] = 3.into();
+    });
+    let err = load(dir.path()).unwrap_err();
+    assert!(
+        matches!(&err, DatasetError::Shape { key, .. } if key == "actions"),
+        "{err}"
+    );
+}
+
+#[test]
+fn all_zero_observation_rows_are_rejected() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut data = sample_transitions(20);
+    data.observations[4 * 7..4 * 8].fill(0.0);
+    saved(dir.path(), &data);
+    let err = load(dir.path()).unwrap_err();
+    assert!(
+        matches!(&err, DatasetError::ZeroRow { key, row: 7, .. } if key == "observations"),
+        "{err}"
+    );
+}
+
+#[test]
+fn non_finite_values_are_rejected() {
+    for (field, row) in [
+        ("rewards", 3usize),
+        ("actions", 5),
+        ("next_observations", 9),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let mut data = sample_transitions(20);
+        match field {
+            "rewards" => data.rewards[row] = f32::NAN,
+            "actions" => data.actions[2 * row + 1] = f32::INFINITY,
+            _ => data.next_observations[4 * row] = f32::NAN,
+        }
+        saved(dir.path(), &data);
+        let err = load(dir.path()).unwrap_err();
+        assert!(
+            matches!(&err, DatasetError::NonFinite { key, row: r, .. } if key == field && *r == row),
+            "{field}: {err}"
+        );
+    }
+}
+
+#[test]
+fn missing_files_and_bad_manifests_name_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let err = load(dir.path()).unwrap_err();
+    assert!(err.to_string().contains("manifest.json"), "{err}");
+    saved(dir.path(), &sample_transitions(5));
+    rewrite_manifest(dir.path(), |m| m["format_version"] = 99.into());
+    assert!(matches!(
+        load(dir.path()).unwrap_err(),
+        DatasetError::UnsupportedVersion { found: 99, .. }
+    ));
+    fs::write(dir.path().join(MANIFEST_FILE), "{ not json").unwrap();
+    assert!(matches!(
+        load(dir.path()).unwrap_err(),
+        DatasetError::Manifest { .. }
+    ));
+}

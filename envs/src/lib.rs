@@ -1,0 +1,13 @@
+//! Native environments for qtbench on rapier3d.
+//!
+//! Every environment implements the Gymnasium-shaped [`Env`] trait and is built by id through
+//! the [`registry`]. This crate knows nothing about learning.
+
+pub mod env;
+pub mod maze2d;
+pub mod registry;
+#[cfg(feature = "rerun")]
+pub mod rerun_scene;
+
+pub use env::{BoxSpace, Env, EnvError, Step};
+pub use registry::{ids, make, make_maze2d, spec, EnvSpec};

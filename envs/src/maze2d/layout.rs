@@ -1,0 +1,245 @@
+//! D4RL maze2d layouts (`d4rl/pointmaze/maze_model.py`) and the grid geometry derived from them.
+//!
+//! Coordinates are cell-centred: the centre of cell (row, col) is the point (x, y) = (row, col),
+//! each cell is a unit square, and a wall cell is the box [row ± 0.5] × [col ± 0.5]. D4RL's raw
+//! MuJoCo qpos is the same frame shifted by −0.2 on both axes; qtbench drops that offset.
+
+/// A grid cell as (row, col).
+pub type Cell = (usize, usize);
+
+/// One of the four D4RL point-maze layouts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MazeLayout {
+    /// Short name as used in ids: `open`, `umaze`, `medium`, `large`.
+    pub name: &'static str,
+    /// Rows of `#` (wall), `O` (free) and `G` (goal, free).
+    rows: Vec<Vec<bool>>,
+    goal: Cell,
+    /// Time limit of an evaluation episode (D4RL v1; open is v0).
+    pub max_episode_steps: usize,
+    /// Version suffix of the D4RL id.
+    pub version: u32,
+}
+
+const OPEN: &str = "#######\n#OOOOO#\n#OOGOO#\n#OOOOO#\n#######";
+const UMAZE: &str = "#####\n#GOO#\n###O#\n#OOO#\n#####";
+const MEDIUM: &str =
+    "########\n#OO##OO#\n#OO#OOO#\n##OOO###\n#OO#OOO#\n#O#OO#O#\n#OOO#OG#\n########";
+const LARGE: &str = "############\n#OOOO#OOOOO#\n#O##O#O#O#O#\n#OOOOOO#OOO#\n#O####O###O#\n#OO#O#OOOOO#\n##O#O#O#O###\n#OO#OOO#OGO#\n############";
+
+/// Names of all layouts, in size order.
+pub const LAYOUT_NAMES: [&str; 4] = ["open", "umaze", "medium", "large"];
+
+/// An axis-aligned wall box in the maze plane: centre and half extents.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WallBox {
+    pub center: [f32; 2],
+    pub half_extents: [f32; 2],
+}
+
+impl MazeLayout {
+    /// The layout with the given short name, or `None`.
+    pub fn by_name(name: &str) -> Option<Self> {
+        let (text, steps, version) = match name {
+            "open" => (OPEN, 150, 0),
+            "umaze" => (UMAZE, 300, 1),
+            "medium" => (MEDIUM, 600, 1),
+            "large" => (LARGE, 800, 1),
+            _ => return None,
+        };
+        let name = LAYOUT_NAMES.iter().find(|n| **n == name)?;
+        Some(Self::parse(name, text, steps, version))
+    }
+
+    fn parse(name: &'static str, text: &str, max_episode_steps: usize, version: u32) -> Self {
+        let mut goal = None;
+        let rows = text
+            .lines()
+            .enumerate()
+            .map(|(r, line)| {
+                line.chars()
+                    .enumerate()
+                    .map(|(c, ch)| {
+                        if ch == 'G' {
+                            goal = Some((r, c));
+                        }
+                        ch == '#'
+                    })
+                    .collect()
+            })
+            .collect();
+        Self {
+            name,
+            rows,
+            goal: goal.expect("every built-in layout has a goal cell"),
+            max_episode_steps,
+            version,
+        }
+    }
+
+    pub fn height(&self) -> usize {
+        self.rows.len()
+    }
+
+    pub fn width(&self) -> usize {
+        self.rows[0].len()
+    }
+
+    /// The fixed evaluation goal cell.
+    pub fn goal(&self) -> Cell {
+        self.goal
+    }
+
+    /// The goal as a point (its cell centre).
+    pub fn goal_point(&self) -> [f32; 2] {
+        cell_center(self.goal)
+    }
+
+    /// True for wall cells and for anything outside the grid.
+    pub fn is_wall(&self, cell: Cell) -> bool {
+        self.rows
+            .get(cell.0)
+            .and_then(|row| row.get(cell.1))
+            .copied()
+            .unwrap_or(true)
+    }
+
+    /// Free cells (the goal included) in row-major order: D4RL's `empty_and_goal_locations`.
+    pub fn free_cells(&self) -> Vec<Cell> {
+        (0..self.height())
+            .flat_map(|r| (0..self.width()).map(move |c| (r, c)))
+            .filter(|&cell| !self.is_wall(cell))
+            .collect()
+    }
+
+    /// The cell whose square contains `point` (D4RL's `gridify_state`: rounding to the nearest
+    /// centre), or `None` outside the grid.
+    pub fn cell_at(&self, point: [f32; 2]) -> Option<Cell> {
+        let r = point[0].round();
+        let c = point[1].round();
+        if r < 0.0 || c < 0.0 || r as usize >= self.height() || c as usize >= self.width() {
+            return None;
+        }
+        Some((r as usize, c as usize))
+    }
+
+    /// Wall cells merged into maximal horizontal runs (along a row), so the physics world holds
+    /// a few long boxes instead of one per cell. The union of the boxes equals the union of the
+    /// wall cells exactly.
+    pub fn wall_boxes(&self) -> Vec<WallBox> {
+        let mut boxes = Vec::new();
+        for r in 0..self.height() {
+            let mut c = 0;
+            while c < self.width() {
+                if !self.is_wall((r, c)) {
+                    c += 1;
+                    continue;
+                }
+                let start = c;
+                while c < self.width() && self.is_wall((r, c)) {
+                    c += 1;
+                }
+                let len = (c - start) as f32;
+                boxes.push(WallBox {
+                    center: [r as f32, start as f32 + (len - 1.0) / 2.0],
+                    half_extents: [0.5, len / 2.0],
+                });
+            }
+        }
+        boxes
+    }
+
+    /// Distance from `point` to the nearest wall cell's square (negative inside a wall).
+    pub fn distance_to_walls(&self, point: [f32; 2]) -> f32 {
+        let mut best = f32::INFINITY;
+        for r in 0..self.height() {
+            for c in 0..self.width() {
+                if self.is_wall((r, c)) {
+                    best = best.min(box_signed_distance(point, [r as f32, c as f32], [0.5, 0.5]));
+                }
+            }
+        }
+        best
+    }
+
+    /// The layout drawn with `#`, `O` and `G`, as D4RL writes it.
+    pub fn to_ascii(&self) -> String {
+        let mut out = String::new();
+        for (r, row) in self.rows.iter().enumerate() {
+            for (c, &wall) in row.iter().enumerate() {
+                out.push(match (wall, (r, c) == self.goal) {
+                    (true, _) => '#',
+                    (false, true) => 'G',
+                    (false, false) => 'O',
+                });
+            }
+            out.push('\n');
+        }
+        out
+    }
+}
+
+/// The centre of a cell.
+pub fn cell_center(cell: Cell) -> [f32; 2] {
+    [cell.0 as f32, cell.1 as f32]
+}
+
+/// Signed distance from a point to an axis-aligned box (negative inside).
+fn box_signed_distance(point: [f32; 2], center: [f32; 2], half: [f32; 2]) -> f32 {
+    let dx = (point[0] - center[0]).abs() - half[0];
+    let dy = (point[1] - center[1]).abs() - half[1];
+    let outside = (dx.max(0.0).powi(2) + dy.max(0.0).powi(2)).sqrt();
+    outside + dx.max(dy).min(0.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layouts_round_trip_and_goals_match_d4rl() {
+        let goals = [
+            ("open", (2, 3)),
+            ("umaze", (1, 1)),
+            ("medium", (6, 6)),
+            ("large", (7, 9)),
+        ];
+        for (name, goal) in goals {
+            let layout = MazeLayout::by_name(name).unwrap();
+            assert_eq!(layout.goal(), goal, "{name}");
+            assert!(!layout.is_wall(goal));
+        }
+        assert_eq!(
+            MazeLayout::by_name("umaze").unwrap().to_ascii(),
+            format!("{UMAZE}\n")
+        );
+        assert_eq!(MazeLayout::by_name("large").unwrap().free_cells().len(), 46);
+        assert!(MazeLayout::by_name("huge").is_none());
+    }
+
+    #[test]
+    fn merged_wall_boxes_cover_exactly_the_wall_cells() {
+        for name in LAYOUT_NAMES {
+            let layout = MazeLayout::by_name(name).unwrap();
+            let boxes = layout.wall_boxes();
+            for r in 0..layout.height() {
+                for c in 0..layout.width() {
+                    let p = [r as f32, c as f32];
+                    let covered = boxes
+                        .iter()
+                        .any(|b| box_signed_distance(p, b.center, b.half_extents) < -0.25);
+                    assert_eq!(covered, layout.is_wall((r, c)), "{name} cell ({r},{c})");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn distance_to_walls_at_known_points() {
+        let layout = MazeLayout::by_name("open").unwrap();
+        // Cell (1,1) touches the outer walls at row 0.5 and col 0.5.
+        assert!((layout.distance_to_walls([1.0, 1.0]) - 0.5).abs() < 1e-6);
+        assert!((layout.distance_to_walls([2.0, 3.0]) - 1.5).abs() < 1e-6);
+        assert!(layout.distance_to_walls([0.0, 3.0]) < 0.0);
+    }
+}

@@ -1,0 +1,10 @@
+//! D4RL-style maze2d: a point mass driven through a maze towards a fixed goal.
+
+mod env;
+mod layout;
+
+pub use env::{
+    implicit_damped_velocity, Maze2dEnv, RewardKind, ACTUATOR_GEAR, BALL_DENSITY, BALL_MASS,
+    BALL_RADIUS, DT, JOINT_DAMPING, MAX_SPEED,
+};
+pub use layout::{cell_center, Cell, MazeLayout, WallBox, LAYOUT_NAMES};

@@ -1,0 +1,100 @@
+//! Environment ids in the D4RL style and the constructors behind them.
+
+use crate::env::{Env, EnvError};
+use crate::maze2d::{Maze2dEnv, MazeLayout, RewardKind, LAYOUT_NAMES};
+
+/// What the registry knows about an id without building the environment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EnvSpec {
+    pub id: String,
+    pub observation_dim: usize,
+    pub action_dim: usize,
+    pub max_episode_steps: usize,
+}
+
+/// Every registered id, in a stable order.
+pub fn ids() -> Vec<String> {
+    let mut ids = Vec::new();
+    for name in LAYOUT_NAMES {
+        let layout = MazeLayout::by_name(name).expect("built-in layout");
+        ids.push(format!("maze2d-{name}-v{}", layout.version));
+        ids.push(format!("maze2d-{name}-dense-v{}", layout.version));
+    }
+    ids
+}
+
+fn unknown(id: &str) -> EnvError {
+    EnvError::UnknownId {
+        id: id.to_string(),
+        known: ids(),
+    }
+}
+
+/// Builds a maze2d environment by id (`maze2d-<layout>[-dense]-v<version>`).
+pub fn make_maze2d(id: &str) -> Result<Maze2dEnv, EnvError> {
+    let rest = id.strip_prefix("maze2d-").ok_or_else(|| unknown(id))?;
+    let (body, version) = rest.rsplit_once("-v").ok_or_else(|| unknown(id))?;
+    let (name, reward_kind) = match body.strip_suffix("-dense") {
+        Some(name) => (name, RewardKind::Dense),
+        None => (body, RewardKind::Sparse),
+    };
+    let layout = MazeLayout::by_name(name).ok_or_else(|| unknown(id))?;
+    if version != layout.version.to_string() {
+        return Err(unknown(id));
+    }
+    Ok(Maze2dEnv::new(id, layout, reward_kind))
+}
+
+/// Builds any registered environment by id.
+pub fn make(id: &str) -> Result<Box<dyn Env>, EnvError> {
+    if id.starts_with("maze2d-") {
+        return Ok(Box::new(make_maze2d(id)?));
+    }
+    Err(unknown(id))
+}
+
+/// The spec of a registered id.
+pub fn spec(id: &str) -> Result<EnvSpec, EnvError> {
+    let env = make(id)?;
+    Ok(EnvSpec {
+        id: id.to_string(),
+        observation_dim: env.observation_dim(),
+        action_dim: env.action_space().dim(),
+        max_episode_steps: env.max_episode_steps(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_listed_id_builds_and_reports_itself() {
+        let ids = ids();
+        assert_eq!(ids.len(), 8);
+        assert!(ids.contains(&"maze2d-open-v0".to_string()));
+        assert!(ids.contains(&"maze2d-large-dense-v1".to_string()));
+        for id in &ids {
+            let env = make(id).unwrap();
+            assert_eq!(env.id(), id);
+            assert_eq!(env.observation_dim(), 4);
+        }
+        assert_eq!(spec("maze2d-medium-v1").unwrap().max_episode_steps, 600);
+    }
+
+    #[test]
+    fn unknown_ids_are_errors_that_list_the_known_ones() {
+        for bad in [
+            "maze2d-umaze-v0",
+            "maze2d-huge-v1",
+            "hopper-v3",
+            "maze2d-umaze",
+            "",
+        ] {
+            let err = make(bad).unwrap_err();
+            let text = err.to_string();
+            assert!(text.contains(&format!("`{bad}`")), "{text}");
+            assert!(text.contains("maze2d-umaze-v1") && text.contains("maze2d-open-dense-v0"));
+        }
+    }
+}

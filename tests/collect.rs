@@ -1,0 +1,143 @@
+//! End-to-end checks of the `collect` binary.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn collect(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_collect"))
+        .args(args)
+        .env("NO_COLOR", "1")
+        .output()
+        .expect("collect runs")
+}
+
+fn stdout(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+fn sha_of(dir: &Path) -> String {
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).unwrap()).unwrap();
+    manifest["sha256"].as_str().unwrap().to_string()
+}
+
+/// `collect maze2d-umaze-v1 --steps 6000 --seed <seed> --out <out>`, asserted to succeed.
+fn collect_umaze(seed: u64, out: &Path) -> String {
+    let run = collect(&[
+        "maze2d-umaze-v1",
+        "--steps",
+        "6000",
+        "--seed",
+        &seed.to_string(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    stdout(&run)
+}
+
+#[test]
+fn collect_writes_a_loadable_dataset_and_regenerates_it_byte_identically() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("umaze");
+    let summary = collect_umaze(3, &out);
+    assert!(
+        summary.contains("6000 transitions") && summary.contains("20 episodes"),
+        "{summary}"
+    );
+    let sha = sha_of(&out);
+    assert!(summary.contains(&sha), "{summary}");
+
+    let dataset = qtbench_datasets::load(&out).unwrap();
+    assert_eq!(dataset.transitions.len(), 6000);
+    assert_eq!(dataset.manifest.seed, 3);
+
+    // A second directory with the same arguments holds the same bytes; another seed does not.
+    let again = tmp.path().join("again");
+    collect_umaze(3, &again);
+    assert_eq!(
+        std::fs::read(out.join("data.npz")).unwrap(),
+        std::fs::read(again.join("data.npz")).unwrap()
+    );
+    let other = tmp.path().join("other");
+    collect_umaze(4, &other);
+    assert_ne!(sha_of(&other), sha);
+
+    // Collecting into a directory whose data was damaged replaces it with good data.
+    let path = out.join("data.npz");
+    let mut bytes = std::fs::read(&path).unwrap();
+    bytes[1000] ^= 0xff;
+    std::fs::write(&path, bytes).unwrap();
+    let err = qtbench_datasets::load(&out).unwrap_err();
+    assert!(err.to_string().contains("checksum"), "{err}");
+    collect_umaze(3, &out);
+    assert_eq!(sha_of(&out), sha);
+    qtbench_datasets::load(&out).unwrap();
+}
+
+#[test]
+fn unknown_ids_and_bad_flags_fail_with_clear_messages() {
+    let run = collect(&["maze2d-atlantis-v1", "--steps", "10"]);
+    assert!(!run.status.success());
+    let err = stderr(&run);
+    assert!(
+        err.contains("maze2d-atlantis-v1") && err.contains("maze2d-umaze-v1"),
+        "{err}"
+    );
+
+    let run = collect(&["maze2d-umaze-v1", "--noise", "-1"]);
+    assert!(!run.status.success());
+    assert!(stderr(&run).contains("--noise"));
+
+    let help = collect(&["--help"]);
+    assert!(help.status.success());
+    assert!(stdout(&help).contains("--steps") && stdout(&help).contains("--record"));
+
+    let list = collect(&["--list"]);
+    assert!(stdout(&list).lines().any(|l| l == "maze2d-large-dense-v1"));
+}
+
+#[cfg(feature = "rerun")]
+#[test]
+fn the_recording_decodes_and_holds_the_maze_and_the_trajectories() {
+    use std::collections::BTreeSet;
+
+    let tmp = tempfile::tempdir().unwrap();
+    let rrd = tmp.path().join("umaze.rrd");
+    let out = tmp.path().join("data");
+    let run = collect(&[
+        "maze2d-umaze-v1",
+        "--steps",
+        "2000",
+        "--out",
+        out.to_str().unwrap(),
+        "--record",
+        rrd.to_str().unwrap(),
+    ]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    let reader = std::io::BufReader::new(std::fs::File::open(&rrd).unwrap());
+    let mut entities = BTreeSet::new();
+    let mut messages = 0;
+    for msg in rerun::external::re_log_encoding::DecoderApp::decode_eager(reader).unwrap() {
+        let msg = msg.expect("every message decodes");
+        messages += 1;
+        if let rerun::log::LogMsg::ArrowMsg(_, arrow) = &msg {
+            let chunk = rerun::log::Chunk::from_arrow_msg(arrow).unwrap();
+            entities.insert(chunk.entity_path().to_string());
+        }
+    }
+    assert!(messages > 3, "{messages} messages");
+    for path in [
+        "/maze/walls",
+        "/maze/goal",
+        "/dataset/ball",
+        "/dataset/segment",
+        "/dataset/reward",
+    ] {
+        assert!(entities.contains(path), "{path} missing from {entities:?}");
+    }
+}
