@@ -1,1 +1,20 @@
+//! qtbench agents in burn: the Q-value regularised transformer (QT) and the baselines that
+//! share its code (DT, BC).
+//!
+//! The agent knows environments only through [`qtbench_envs::Env`] and data only through
+//! [`qtbench_datasets::Dataset`].
 
+pub mod checkpoint;
+pub mod critic;
+pub mod ctp;
+pub mod eval;
+pub mod grad_clip;
+pub mod presets;
+pub mod qt;
+pub mod sampler;
+pub mod soft_update;
+pub mod targets;
+
+pub use eval::{evaluate, EvalConfig, EvalResult};
+pub use qt::{Method, QtConfig, QtTrainer, Selection, StepMetrics};
+pub use sampler::{SamplerConfig, StateNormalizer, WindowBatch, WindowSampler};

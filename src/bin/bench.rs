@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use qtbench_agent::{Method, QtConfig, QtTrainer, SamplerConfig, WindowSampler};
 use qtbench_envs::maze2d::{implicit_damped_velocity, ACTUATOR_GEAR, DT, LAYOUT_NAMES, MAX_SPEED};
 use qtbench_envs::{make_maze2d, Env};
 use rand::{Rng, SeedableRng};
@@ -30,11 +31,39 @@ enum What {
         #[arg(long, default_value_t = 3)]
         repeats: usize,
     },
+    /// Milliseconds per full QT training step (EMA-policy forward, critic update, actor update,
+    /// target updates) for configs A (d 128, 3 layers, K 20) and B (d 64, 2 layers, K 10),
+    /// batch 64, 1 head, critic width d, on 1 and 2 threads.
+    Train {
+        /// Timed steps per measurement (after 3 warm-up steps).
+        #[arg(long, default_value_t = 20)]
+        steps: usize,
+        /// Thread counts to measure (each in a child process with RAYON_NUM_THREADS set).
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<usize>,
+        /// Configs to measure.
+        #[arg(long, value_delimiter = ',', default_value = "a,b")]
+        configs: Vec<String>,
+    },
+    /// One measurement of `train` in this process (used by `train`).
+    #[command(hide = true)]
+    TrainOne {
+        #[arg(long)]
+        config: String,
+        #[arg(long)]
+        steps: usize,
+    },
 }
 
 fn main() -> Result<()> {
     match Args::parse().what {
         What::Envs { steps, repeats } => bench_envs(steps, repeats),
+        What::Train {
+            steps,
+            threads,
+            configs,
+        } => bench_train(steps, &threads, &configs),
+        What::TrainOne { config, steps } => train_one(&config, steps),
     }
 }
 
@@ -104,6 +133,121 @@ fn bench_envs(steps: usize, repeats: usize) -> Result<()> {
             1e6 / rate,
             baseline / rate
         );
+    }
+    Ok(())
+}
+
+/// Config A or B of the training benchmark, on maze2d's dimensions (state 4, action 2).
+fn bench_config(name: &str) -> Result<QtConfig> {
+    let (hidden, layers, context) = match name {
+        "a" => (128, 3, 20),
+        "b" => (64, 2, 10),
+        other => anyhow::bail!("unknown config `{other}`; known: a, b"),
+    };
+    Ok(QtConfig::cpu_small(Method::Qt)
+        .with_hidden(hidden)
+        .with_layers(layers)
+        .with_heads(1)
+        .with_context(context)
+        .with_critic_hidden(hidden)
+        .with_batch_size(64)
+        .with_ema_start(0)
+        .with_ema_every(1))
+}
+
+/// Model FLOPs of one full QT step, matmuls only (2·m·n·k each): the policy runs 4 forwards'
+/// worth (EMA forward, online forward + backward ≈ 3×), one critic 12 forwards' worth (twin
+/// targets 2, twin regression forward + backward 6, the actor's Q1 and Q2 forward + backward 4).
+fn step_flops(c: &QtConfig, state_dim: usize, action_dim: usize) -> f64 {
+    let (b, k, h) = (c.batch_size as f64, c.context as f64, c.hidden as f64);
+    let t = 3.0 * k;
+    let per_layer = 24.0 * t * h * h + 4.0 * t * t * h;
+    let embed = 2.0 * k * h * (1.0 + state_dim as f64 + action_dim as f64)
+        + 2.0 * k * h * action_dim as f64;
+    let policy = b * (c.layers as f64 * per_layer + embed);
+    let w = c.critic_hidden as f64;
+    let critic_one = 2.0
+        * b
+        * k
+        * ((state_dim + action_dim) as f64 * w + (c.critic_layers as f64 - 1.0) * w * w + w);
+    4.0 * policy + 12.0 * critic_one
+}
+
+fn train_one(name: &str, steps: usize) -> Result<()> {
+    let config = bench_config(name)?;
+    let mut data = qtbench_datasets::Transitions::new(4, 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut ranges = Vec::new();
+    for _ in 0..50 {
+        let start = data.len();
+        for _ in 0..100 {
+            let o: [f32; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            data.observations.extend(o);
+            data.next_observations.extend(o);
+            data.actions
+                .extend([rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)]);
+            data.rewards.push(rng.random_range(0.0..1.0));
+            data.terminals.push(false);
+            data.timeouts.push(false);
+            data.goal_switches.push(false);
+        }
+        ranges.push(start..data.len());
+    }
+    let mut sampler = WindowSampler::from_transitions(
+        &data,
+        ranges,
+        SamplerConfig {
+            context: config.context,
+            rtg_scale: 10.0,
+            max_timestep: config.max_timestep,
+            timeouts_are_terminal: false,
+        },
+        0,
+    );
+    let batches: Vec<_> = (0..steps + 3)
+        .map(|_| sampler.sample(config.batch_size))
+        .collect();
+    let mut trainer = QtTrainer::new(config.clone(), 4, 2, &burn::tensor::Device::flex());
+    for b in &batches[..3] {
+        trainer.train_step(b);
+    }
+    let start = Instant::now();
+    for b in &batches[3..] {
+        black_box(trainer.train_step(b));
+    }
+    let ms = start.elapsed().as_secs_f64() * 1e3 / steps as f64;
+    println!("{ms} {}", step_flops(&config, 4, 2));
+    Ok(())
+}
+
+fn bench_train(steps: usize, threads: &[usize], configs: &[String]) -> Result<()> {
+    let exe = std::env::current_exe()?;
+    println!(
+        "{:<8} {:>7} {:>10} {:>9} {:>10} {:>9}",
+        "config", "threads", "ms/step", "steps/s", "GFLOP/step", "GFLOP/s"
+    );
+    for name in configs {
+        for &n in threads {
+            let out = std::process::Command::new(&exe)
+                .args(["train-one", "--config", name, "--steps", &steps.to_string()])
+                .env("RAYON_NUM_THREADS", n.to_string())
+                .output()?;
+            if !out.status.success() {
+                anyhow::bail!("{}", String::from_utf8_lossy(&out.stderr));
+            }
+            let text = String::from_utf8_lossy(&out.stdout);
+            let mut it = text.split_whitespace().map(|v| v.parse::<f64>());
+            let (ms, flops) = (it.next().unwrap()?, it.next().unwrap()?);
+            println!(
+                "{:<8} {:>7} {:>10.1} {:>9.2} {:>10.2} {:>9.1}",
+                name,
+                n,
+                ms,
+                1e3 / ms,
+                flops / 1e9,
+                flops / 1e9 / (ms / 1e3)
+            );
+        }
     }
     Ok(())
 }

@@ -1,0 +1,122 @@
+//! The conditional transformer policy: a GPT over interleaved (R̂, s, a) tokens whose state
+//! tokens predict actions (Decision Transformer's architecture, as the QT code builds it).
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::nn::activation::ActivationConfig;
+use burn::nn::attention::generate_autoregressive_mask;
+use burn::nn::transformer::{
+    TransformerEncoder, TransformerEncoderConfig, TransformerEncoderInput,
+};
+use burn::nn::{
+    Dropout, DropoutConfig, Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear,
+    LinearConfig,
+};
+use burn::tensor::{Bool, Device, Int, Tensor};
+
+/// Shape of the policy network. Defaults are the paper's (QT code) for D4RL.
+#[derive(Config, Debug, PartialEq)]
+pub struct CtpConfig {
+    pub state_dim: usize,
+    pub action_dim: usize,
+    /// Token width H.
+    #[config(default = 256)]
+    pub hidden: usize,
+    /// Transformer blocks.
+    #[config(default = 4)]
+    pub layers: usize,
+    #[config(default = 4)]
+    pub heads: usize,
+    /// Context length K (steps; 3K tokens with returns-to-go).
+    #[config(default = 20)]
+    pub context: usize,
+    #[config(default = 0.1)]
+    pub dropout: f64,
+    /// Size of the learned timestep embedding table.
+    #[config(default = 1000)]
+    pub max_timestep: usize,
+    /// Condition on returns-to-go (QT, DT). Off gives (s, a) tokens only: behaviour cloning
+    /// with the same transformer.
+    #[config(default = true)]
+    pub condition_on_return: bool,
+}
+
+/// The policy π_θ(a_t | R̂_{≤t}, s_{≤t}, a_{<t}).
+#[derive(Module, Debug)]
+pub struct Ctp {
+    embed_timestep: Embedding,
+    embed_return: Linear,
+    embed_state: Linear,
+    embed_action: Linear,
+    embed_norm: LayerNorm,
+    dropout: Dropout,
+    blocks: TransformerEncoder,
+    final_norm: LayerNorm,
+    action_head: Linear,
+    tokens_per_step: usize,
+    hidden: usize,
+}
+
+impl CtpConfig {
+    pub fn init(&self, device: &Device) -> Ctp {
+        let h = self.hidden;
+        Ctp {
+            embed_timestep: EmbeddingConfig::new(self.max_timestep, h).init(device),
+            embed_return: LinearConfig::new(1, h).init(device),
+            embed_state: LinearConfig::new(self.state_dim, h).init(device),
+            embed_action: LinearConfig::new(self.action_dim, h).init(device),
+            embed_norm: LayerNormConfig::new(h).init(device),
+            dropout: DropoutConfig::new(self.dropout).init(),
+            blocks: TransformerEncoderConfig::new(h, 4 * h, self.heads, self.layers)
+                .with_dropout(self.dropout)
+                .with_norm_first(true)
+                .with_activation(ActivationConfig::Relu)
+                .init(device),
+            final_norm: LayerNormConfig::new(h).init(device),
+            action_head: LinearConfig::new(h, self.action_dim).init(device),
+            tokens_per_step: if self.condition_on_return { 3 } else { 2 },
+            hidden: h,
+        }
+    }
+}
+
+impl Ctp {
+    /// Actions `[B, K, A]` predicted at every state token.
+    ///
+    /// `returns_to_go [B, K, 1]`, `states [B, K, S]` (normalised), `actions [B, K, A]`,
+    /// `timesteps [B, K]`, `padding [B, K]` (true where the step is left padding).
+    pub fn forward(
+        &self,
+        returns_to_go: Tensor<3>,
+        states: Tensor<3>,
+        actions: Tensor<3>,
+        timesteps: Tensor<2, Int>,
+        padding: Tensor<2, Bool>,
+    ) -> Tensor<3> {
+        let [b, k, _] = states.dims();
+        let (h, n) = (self.hidden, self.tokens_per_step);
+        let time = self.embed_timestep.forward(timesteps);
+        let state = self.embed_state.forward(states) + time.clone();
+        let action = self.embed_action.forward(actions) + time.clone();
+        let tokens = if n == 3 {
+            let ret = self.embed_return.forward(returns_to_go) + time;
+            vec![ret, state, action]
+        } else {
+            vec![state, action]
+        };
+        // [B, K, n, H] -> [B, nK, H]: R̂_1, s_1, a_1, R̂_2, …
+        let x: Tensor<4> = Tensor::stack(tokens, 2);
+        let x = x.reshape([b, n * k, h]);
+        let x = self.dropout.forward(self.embed_norm.forward(x));
+        let pad: Tensor<3, Bool> = padding.unsqueeze_dim(2);
+        let pad = pad.expand([b, k, n]).reshape([b, n * k]);
+        let input = TransformerEncoderInput::new(x)
+            .mask_attn(generate_autoregressive_mask(b, n * k, &pad.device()))
+            .mask_pad(pad);
+        let x = self.final_norm.forward(self.blocks.forward(input));
+        let x = x.reshape([b, k, n, h]);
+        // The state token is the second of (R̂, s, a) and the first of (s, a).
+        let state_tokens = x.narrow(2, n - 2, 1).reshape([b, k, h]);
+        self.action_head.forward(state_tokens).tanh()
+    }
+}

@@ -1,0 +1,472 @@
+//! The QT trainer: Algorithm 1 of "Q-value Regularized Transformer for Offline RL", with DT and
+//! BC as the same loop with parts switched off.
+//!
+//! One call of [`QtTrainer::train_step`] is one iteration of Algorithm 1's loop:
+//!
+//! 1. sample a mini-batch of K-step windows                                  (`batch`)
+//! 2. Q-value learning: â ~ π_θ'(window) with the EMA policy, n-step targets
+//!    from min Q'_φ'(s, â), regress Q_φ1 and Q_φ2 on them              (Eq. 4, `critic_step`)
+//! 3. policy learning: â_{t..t+K} ~ π_θ(window) (the causal mask gives each
+//!    position its own prefix: the auto-regressive loop in one pass),
+//!    minimise L_DT − α·Q(s, â), α = η / mean|Q| (detached)            (Eq. 6, `actor_step`)
+//! 4. target updates: EMA of θ every few steps, Polyak average of φ        (`update_targets`)
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::optim::{AdamConfig, AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::critic::{CriticConfig, TwinCritic};
+use crate::ctp::{Ctp, CtpConfig};
+use crate::grad_clip::clip_global_norm;
+use crate::sampler::WindowBatch;
+use crate::soft_update::soft_update;
+use crate::targets::{bellman_targets, TargetKind};
+
+/// Which algorithm the loop runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Q-value regularised transformer: critics, η·Q term, candidate RTGs chosen by Q.
+    Qt,
+    /// Decision Transformer: the same policy, L_DT only, one RTG target.
+    Dt,
+    /// Behaviour cloning: the transformer without return tokens, L_DT only.
+    Bc,
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "qt" => Ok(Method::Qt),
+            "dt" => Ok(Method::Dt),
+            "bc" => Ok(Method::Bc),
+            other => Err(format!("unknown method `{other}`; known: qt, dt, bc")),
+        }
+    }
+}
+
+/// How the action is picked among the candidates' actions at inference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Selection {
+    /// The candidate with the highest min-Q (the paper).
+    Argmax,
+    /// Sample from softmax(min-Q) (the official code).
+    Softmax,
+}
+
+/// Every hyper-parameter of QT, DT and BC. Defaults are the paper's; [`QtConfig::cpu_small`]
+/// is a preset sized for these CPUs.
+#[derive(Config, Debug, PartialEq)]
+pub struct QtConfig {
+    #[config(default = "Method::Qt")]
+    pub method: Method,
+    // --- policy (conditional transformer) ---
+    #[config(default = 256)]
+    pub hidden: usize,
+    #[config(default = 4)]
+    pub layers: usize,
+    #[config(default = 4)]
+    pub heads: usize,
+    /// Context length K.
+    #[config(default = 20)]
+    pub context: usize,
+    #[config(default = 0.1)]
+    pub dropout: f64,
+    #[config(default = 1000)]
+    pub max_timestep: usize,
+    // --- critics ---
+    #[config(default = 256)]
+    pub critic_hidden: usize,
+    #[config(default = 3)]
+    pub critic_layers: usize,
+    // --- optimisation ---
+    #[config(default = 256)]
+    pub batch_size: usize,
+    /// Adam(W) learning rate of both networks, cosine-decayed to 0 over `steps`.
+    #[config(default = 3e-4)]
+    pub learning_rate: f64,
+    #[config(default = 1e-4)]
+    pub actor_weight_decay: f64,
+    /// Global gradient-norm clip of both networks (paper Table 9: 5–20).
+    #[config(default = 9.0)]
+    pub grad_norm: f64,
+    /// Total gradient steps (also the cosine period).
+    #[config(default = 50_000)]
+    pub steps: usize,
+    // --- Q learning ---
+    #[config(default = 0.99)]
+    pub discount: f32,
+    /// Polyak rate τ of the target critics.
+    #[config(default = 0.005)]
+    pub tau: f64,
+    #[config(default = 0.995)]
+    pub ema_decay: f64,
+    #[config(default = 5)]
+    pub ema_every: usize,
+    /// Steps before the EMA policy starts following the policy (it stays at its
+    /// initialisation until then, as in the official code).
+    #[config(default = 1000)]
+    pub ema_start: usize,
+    /// η: weight of the normalised Q term in the actor loss.
+    #[config(default = 1.0)]
+    pub eta: f64,
+    #[config(default = "TargetKind::NStep")]
+    pub target: TargetKind,
+    /// Train the critics and use the η·Q term (components ablation: "train with Q").
+    #[config(default = true)]
+    pub train_with_q: bool,
+    /// Choose among candidate RTGs by Q at inference ("infer with Q").
+    #[config(default = true)]
+    pub infer_with_q: bool,
+    // --- returns-to-go ---
+    /// Returns-to-go are divided by this before they enter the policy.
+    #[config(default = 10.0)]
+    pub rtg_scale: f32,
+    /// Candidate initial returns-to-go (unscaled); DT uses the first.
+    #[config(default = "vec![300.0, 200.0, 150.0, 100.0, 50.0, 20.0]")]
+    pub rtg_targets: Vec<f32>,
+    #[config(default = "Selection::Argmax")]
+    pub selection: Selection,
+    /// Reward arrives only at the end: do not decrement the RTG during evaluation.
+    #[config(default = false)]
+    pub delayed_reward: bool,
+    #[config(default = 0)]
+    pub seed: u64,
+}
+
+impl QtConfig {
+    /// The paper's defaults with the switches of `method`.
+    pub fn for_method(method: Method) -> Self {
+        Self::new().with_method(method).normalized()
+    }
+
+    /// Makes the switches consistent with the method: DT and BC train no critic, use no Q
+    /// and a single RTG target.
+    pub fn normalized(mut self) -> Self {
+        if self.method != Method::Qt {
+            self.train_with_q = false;
+            self.infer_with_q = false;
+            self.eta = 0.0;
+            self.rtg_targets.truncate(1);
+        }
+        self
+    }
+
+    /// A CPU-sized preset: d 64, 2 layers, 1 head, K 10, batch 64 (config B of the speed
+    /// benchmark), critics as wide as the policy (as the official code sets them).
+    pub fn cpu_small(method: Method) -> Self {
+        Self::new()
+            .with_method(method)
+            .with_hidden(64)
+            .with_layers(2)
+            .with_heads(1)
+            .with_context(10)
+            .with_critic_hidden(64)
+            .with_batch_size(64)
+            .normalized()
+    }
+
+    /// Whether the critics are trained at all.
+    pub fn uses_critic(&self) -> bool {
+        self.train_with_q || self.infer_with_q
+    }
+
+    pub fn policy_config(&self, state_dim: usize, action_dim: usize) -> CtpConfig {
+        CtpConfig::new(state_dim, action_dim)
+            .with_hidden(self.hidden)
+            .with_layers(self.layers)
+            .with_heads(self.heads)
+            .with_context(self.context)
+            .with_dropout(self.dropout)
+            .with_max_timestep(self.max_timestep)
+            .with_condition_on_return(self.method != Method::Bc)
+    }
+
+    pub fn critic_config(&self, state_dim: usize, action_dim: usize) -> CriticConfig {
+        CriticConfig::new(state_dim, action_dim)
+            .with_hidden(self.critic_hidden)
+            .with_hidden_layers(self.critic_layers)
+    }
+
+    /// Cosine-decayed learning rate at `step`.
+    pub fn learning_rate_at(&self, step: usize) -> f64 {
+        let progress = (step as f64 / self.steps.max(1) as f64).min(1.0);
+        0.5 * self.learning_rate * (1.0 + (std::f64::consts::PI * progress).cos())
+    }
+}
+
+/// What one training step measured.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct StepMetrics {
+    pub step: usize,
+    pub actor_loss: f64,
+    pub bc_loss: f64,
+    pub q_loss: f64,
+    pub critic_loss: f64,
+    /// Mean Q1 of the policy's actions on the batch.
+    pub mean_q: f64,
+    pub actor_grad_norm: f64,
+    pub critic_grad_norm: f64,
+}
+
+/// A window batch as tensors on one device.
+pub struct BatchTensors {
+    pub returns_to_go: Tensor<3>,
+    pub states: Tensor<3>,
+    pub actions: Tensor<3>,
+    pub rewards: Tensor<2>,
+    pub timesteps: Tensor<2, Int>,
+    pub dones: Tensor<2>,
+    pub mask: Tensor<2>,
+    pub padding: Tensor<2, Bool>,
+}
+
+impl BatchTensors {
+    pub fn new(batch: &WindowBatch, device: &Device) -> Self {
+        let (b, k, s, a) = (
+            batch.batch,
+            batch.context,
+            batch.state_dim,
+            batch.action_dim,
+        );
+        let f2 = |v: &[f32]| Tensor::<2>::from_data(TensorData::new(v.to_vec(), [b, k]), device);
+        let mask = f2(&batch.mask);
+        Self {
+            returns_to_go: Tensor::from_data(
+                TensorData::new(batch.returns_to_go.clone(), [b, k, 1]),
+                device,
+            ),
+            states: Tensor::from_data(TensorData::new(batch.states.clone(), [b, k, s]), device),
+            actions: Tensor::from_data(TensorData::new(batch.actions.clone(), [b, k, a]), device),
+            rewards: f2(&batch.rewards),
+            timesteps: Tensor::from_data(TensorData::new(batch.timesteps.clone(), [b, k]), device),
+            dones: f2(&batch.dones),
+            padding: mask.clone().lower_elem(0.5),
+            mask,
+        }
+    }
+}
+
+/// The Q term of the actor loss, −mean Q_i / mean|Q_j| over valid positions, with the
+/// denominator detached (TD3+BC's normalisation; α = η / mean|Q|). Returns (loss, mean Q_i).
+pub fn normalized_q_loss(qi: Tensor<2>, qj: Tensor<2>, mask: Tensor<2>) -> (Tensor<1>, Tensor<1>) {
+    let valid = mask.clone().sum().clamp_min(1.0);
+    let mean_qi = (qi * mask.clone()).sum() / valid.clone();
+    let scale = ((qj.abs() * mask).sum() / valid).detach().clamp_min(1e-6);
+    (-(mean_qi.clone() / scale), mean_qi)
+}
+
+/// burn's device generator (initialisation, dropout) is process-wide: two trainers in one
+/// process would interleave their draws. Holding this lock from reseeding to the last draw
+/// keeps every run reproducible from its seed.
+static DEVICE_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn device_rng_lock() -> std::sync::MutexGuard<'static, ()> {
+    DEVICE_RNG
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// The networks and optimiser state of one training run.
+pub struct QtTrainer {
+    pub config: QtConfig,
+    /// Autodiff device the online networks train on.
+    device: Device,
+    pub policy: Ctp,
+    /// π_θ': EMA of the policy, inference-only.
+    pub ema_policy: Ctp,
+    pub critic: TwinCritic,
+    /// Q_φ': Polyak targets, inference-only.
+    pub critic_target: TwinCritic,
+    pub(crate) actor_optim: ModuleOptimizer,
+    pub(crate) critic_optim: ModuleOptimizer,
+    pub step: usize,
+    state_dim: usize,
+    action_dim: usize,
+}
+
+impl QtTrainer {
+    /// Fresh networks on `device` (a plain device; autodiff is added here), seeded by
+    /// `config.seed`.
+    pub fn new(config: QtConfig, state_dim: usize, action_dim: usize, device: &Device) -> Self {
+        let _rng = device_rng_lock();
+        device.seed(config.seed);
+        let device = device.clone().autodiff();
+        let policy = config.policy_config(state_dim, action_dim).init(&device);
+        let critic = config.critic_config(state_dim, action_dim).init(&device);
+        Self {
+            ema_policy: policy.valid(),
+            critic_target: critic.valid(),
+            policy,
+            critic,
+            actor_optim: AdamWConfig::new()
+                .with_weight_decay(config.actor_weight_decay as f32)
+                .init(),
+            critic_optim: AdamConfig::new().init(),
+            config,
+            device,
+            step: 0,
+            state_dim,
+            action_dim,
+        }
+    }
+
+    pub fn dims(&self) -> (usize, usize) {
+        (self.state_dim, self.action_dim)
+    }
+
+    /// One iteration of Algorithm 1 on `batch`.
+    pub fn train_step(&mut self, batch: &WindowBatch) -> StepMetrics {
+        let step = self.step;
+        let _rng = device_rng_lock();
+        // Dropout and the critic choice are reseeded per step, so a resumed run repeats the
+        // uninterrupted one.
+        self.device
+            .seed(self.config.seed ^ (step as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15));
+        let mut rng = ChaCha8Rng::seed_from_u64(self.config.seed.wrapping_add(step as u64));
+        let lr = self.config.learning_rate_at(step);
+        let online = BatchTensors::new(batch, &self.device);
+        let mut metrics = StepMetrics {
+            step,
+            ..StepMetrics::default()
+        };
+
+        // Q-value function learning (Eq. 4).
+        if self.config.uses_critic() {
+            let plain = BatchTensors::new(batch, &self.device.clone().inner());
+            let (loss, norm) = self.critic_step(&online, &plain, lr);
+            metrics.critic_loss = loss;
+            metrics.critic_grad_norm = norm;
+        }
+
+        // Policy learning (Eq. 6).
+        let (bc, q, norm) = self.actor_step(&online, lr, rng.random_bool(0.5));
+        metrics.bc_loss = bc;
+        metrics.mean_q = q.0;
+        metrics.q_loss = q.1;
+        metrics.actor_loss = bc + self.config.eta * q.1;
+        metrics.actor_grad_norm = norm;
+
+        self.update_targets();
+        self.step += 1;
+        metrics
+    }
+
+    /// Regresses both critics on the window's Bellman targets; returns loss and grad norm.
+    fn critic_step(&mut self, online: &BatchTensors, plain: &BatchTensors, lr: f64) -> (f64, f64) {
+        let [b, k, _] = plain.states.dims();
+        let (s, a) = (self.state_dim, self.action_dim);
+        // â ~ π_θ'(window), then min Q'(s_t, â_t) at every position.
+        let next_actions = self.ema_policy.forward(
+            plain.returns_to_go.clone(),
+            plain.states.clone(),
+            plain.actions.clone(),
+            plain.timesteps.clone(),
+            plain.padding.clone(),
+        );
+        let bootstrap = self
+            .critic_target
+            .min_q(
+                plain.states.clone().reshape([b * k, s]),
+                next_actions.reshape([b * k, a]),
+            )
+            .reshape([b, k]);
+        let (targets, weights) = bellman_targets(
+            self.config.target,
+            self.config.discount,
+            plain.rewards.clone(),
+            plain.dones.clone(),
+            plain.mask.clone(),
+            bootstrap,
+        );
+        let targets = Tensor::<2>::from_inner(targets);
+        let weights = Tensor::<2>::from_inner(weights);
+        let count = weights.clone().sum().clamp_min(1.0);
+
+        let (q1, q2) = self.critic.forward(
+            online.states.clone().reshape([b * k, s]),
+            online.actions.clone().reshape([b * k, a]),
+        );
+        let se = |q: Tensor<2>| (q.reshape([b, k]) - targets.clone()).square() * weights.clone();
+        let loss = (se(q1) + se(q2)).sum() / count;
+        let loss_value = loss.clone().into_scalar::<f32>() as f64;
+        let mut grads = GradientsParams::from_grads(loss.backward(), &self.critic);
+        let norm = clip_global_norm(&self.critic, &mut grads, self.config.grad_norm);
+        self.critic = self.critic_optim.step(lr, self.critic.clone(), grads);
+        (loss_value, norm)
+    }
+
+    /// L_DT − α·Q with α = η / mean|Q_j| (detached) and (i, j) a random order of the critics.
+    /// Returns (L_DT, (mean Q_i, Q term), grad norm).
+    fn actor_step(&mut self, online: &BatchTensors, lr: f64, swap: bool) -> (f64, (f64, f64), f64) {
+        let [b, k, _] = online.states.dims();
+        let (s, a) = (self.state_dim, self.action_dim);
+        let predicted = self.policy.forward(
+            online.returns_to_go.clone(),
+            online.states.clone(),
+            online.actions.clone(),
+            online.timesteps.clone(),
+            online.padding.clone(),
+        );
+        let mask = online.mask.clone();
+        let valid = mask.clone().sum().clamp_min(1.0);
+        let per_step = (predicted.clone() - online.actions.clone())
+            .square()
+            .mean_dim(2)
+            .reshape([b, k]);
+        let bc = (per_step * mask.clone()).sum() / valid.clone();
+        let bc_value = bc.clone().into_scalar::<f32>() as f64;
+
+        let (loss, q_values) = if self.config.train_with_q && self.config.eta > 0.0 {
+            let (q1, q2) = self.critic.forward(
+                online.states.clone().reshape([b * k, s]),
+                predicted.reshape([b * k, a]),
+            );
+            let (qi, qj) = if swap { (q2, q1) } else { (q1, q2) };
+            let (q_loss, mean_qi) = normalized_q_loss(qi.reshape([b, k]), qj.reshape([b, k]), mask);
+            let values = (
+                mean_qi.into_scalar::<f32>() as f64,
+                q_loss.clone().into_scalar::<f32>() as f64,
+            );
+            (bc + q_loss.mul_scalar(self.config.eta), values)
+        } else {
+            (bc, (0.0, 0.0))
+        };
+        let mut grads = GradientsParams::from_grads(loss.backward(), &self.policy);
+        let norm = clip_global_norm(&self.policy, &mut grads, self.config.grad_norm);
+        self.policy = self.actor_optim.step(lr, self.policy.clone(), grads);
+        (bc_value, q_values, norm)
+    }
+
+    /// EMA of the policy every `ema_every` steps from `ema_start`; Polyak for the critics.
+    fn update_targets(&mut self) {
+        let c = &self.config;
+        if self.step >= c.ema_start && self.step % c.ema_every == 0 {
+            self.ema_policy =
+                soft_update(self.ema_policy.clone(), &self.policy.valid(), c.ema_decay);
+        }
+        if self.config.uses_critic() {
+            self.critic_target = soft_update(
+                self.critic_target.clone(),
+                &self.critic.valid(),
+                1.0 - c.tau,
+            );
+        }
+    }
+
+    /// Inference copies of the policy and (when trained) the target critics, for evaluation.
+    pub fn inference_models(&self) -> (Ctp, Option<TwinCritic>) {
+        (
+            self.policy.valid(),
+            self.config
+                .uses_critic()
+                .then(|| self.critic_target.clone()),
+        )
+    }
+}

@@ -1,0 +1,165 @@
+//! Training-loop checks on a small synthetic dataset: losses fall, checkpoints round-trip and
+//! a resumed run repeats the uninterrupted one.
+
+use burn::tensor::Device;
+use qtbench_agent::checkpoint;
+use qtbench_agent::{Method, QtConfig, QtTrainer, SamplerConfig, WindowBatch, WindowSampler};
+use qtbench_datasets::Transitions;
+
+/// 40 trajectories of 12 steps in a 3-D state space; the behaviour action is a fixed linear
+/// function of the state, the reward favours large first state components.
+fn synthetic() -> (Transitions, Vec<std::ops::Range<usize>>) {
+    let mut data = Transitions::new(3, 2);
+    let mut ranges = Vec::new();
+    for traj in 0..40 {
+        let start = data.len();
+        for t in 0..12 {
+            let x = [
+                (traj as f32 * 0.3 + t as f32 * 0.1).sin(),
+                (t as f32 * 0.5).cos(),
+                traj as f32 / 40.0,
+            ];
+            let a = [
+                (0.8 * x[0] - 0.3 * x[1]).tanh(),
+                (0.5 * x[2] + 0.2 * x[1]).tanh(),
+            ];
+            data.observations.extend(x);
+            data.next_observations.extend(x);
+            data.actions.extend(a);
+            data.rewards.push(x[0] + 1.0);
+            data.terminals.push(t == 11 && traj % 2 == 0);
+            data.timeouts.push(t == 11 && traj % 2 == 1);
+            data.goal_switches.push(false);
+        }
+        ranges.push(start..data.len());
+    }
+    (data, ranges)
+}
+
+fn sampler(k: usize) -> WindowSampler {
+    let (data, ranges) = synthetic();
+    let config = SamplerConfig {
+        context: k,
+        rtg_scale: 10.0,
+        max_timestep: 100,
+        timeouts_are_terminal: false,
+    };
+    WindowSampler::from_transitions(&data, ranges, config, 0)
+}
+
+fn tiny(method: Method, steps: usize) -> QtConfig {
+    QtConfig::cpu_small(method)
+        .with_hidden(32)
+        .with_critic_hidden(32)
+        .with_context(4)
+        .with_batch_size(32)
+        .with_steps(steps)
+        .with_ema_start(10)
+        .with_eta(1.0)
+        .with_seed(7)
+        .normalized()
+}
+
+fn batches(n: usize) -> Vec<WindowBatch> {
+    let mut s = sampler(4);
+    (0..n).map(|_| s.sample(32)).collect()
+}
+
+#[test]
+fn qt_losses_fall_on_a_learnable_dataset() {
+    let device = Device::flex();
+    let mut trainer = QtTrainer::new(tiny(Method::Qt, 300), 3, 2, &device);
+    let data = batches(300);
+    let first: Vec<_> = data[..10].iter().map(|b| trainer.train_step(b)).collect();
+    for b in &data[10..290] {
+        trainer.train_step(b);
+    }
+    let last: Vec<_> = data[290..].iter().map(|b| trainer.train_step(b)).collect();
+    let mean = |m: &[qtbench_agent::StepMetrics], f: fn(&qtbench_agent::StepMetrics) -> f64| {
+        m.iter().map(f).sum::<f64>() / m.len() as f64
+    };
+    let (bc0, bc1) = (mean(&first, |m| m.bc_loss), mean(&last, |m| m.bc_loss));
+    let (c0, c1) = (
+        mean(&first, |m| m.critic_loss),
+        mean(&last, |m| m.critic_loss),
+    );
+    assert!(bc1 < 0.5 * bc0, "behaviour-cloning loss {bc0} -> {bc1}");
+    assert!(c1 < 0.5 * c0, "critic loss {c0} -> {c1}");
+    assert!(
+        last.iter().all(|m| m.mean_q.is_finite() && m.mean_q > 0.0),
+        "Q of positive rewards is positive"
+    );
+    assert!(last.iter().all(|m| m.actor_grad_norm.is_finite()));
+}
+
+#[test]
+fn dt_and_bc_train_without_a_critic() {
+    let device = Device::flex();
+    for method in [Method::Dt, Method::Bc] {
+        let mut trainer = QtTrainer::new(tiny(method, 50), 3, 2, &device);
+        assert!(!trainer.config.uses_critic());
+        let m = batches(2)
+            .iter()
+            .map(|b| trainer.train_step(b))
+            .last()
+            .unwrap();
+        assert_eq!((m.critic_loss, m.q_loss), (0.0, 0.0), "{method:?}");
+        assert!(m.bc_loss > 0.0);
+    }
+}
+
+fn act_of(trainer: &QtTrainer, probe: &WindowBatch, device: &Device) -> Vec<f32> {
+    let (policy, _) = trainer.inference_models();
+    let x = qtbench_agent::qt::BatchTensors::new(probe, device);
+    policy
+        .forward(x.returns_to_go, x.states, x.actions, x.timesteps, x.padding)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap()
+}
+
+#[test]
+fn checkpoints_round_trip_and_resume_exactly() {
+    let device = Device::flex();
+    let config = tiny(Method::Qt, 40);
+    let data = batches(40);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ckpt");
+
+    let mut straight = QtTrainer::new(config.clone(), 3, 2, &device);
+    let mut interrupted = QtTrainer::new(config.clone(), 3, 2, &device);
+    for b in &data[..20] {
+        straight.train_step(b);
+        interrupted.train_step(b);
+    }
+    checkpoint::save(&interrupted, &"note".to_string(), &path).unwrap();
+    let interrupted_actions = act_of(&interrupted, &data[0], &device);
+    assert_eq!(
+        act_of(&straight, &data[0], &device),
+        interrupted_actions,
+        "same run, same state"
+    );
+    drop(interrupted);
+    let (mut resumed, extra): (QtTrainer, String) =
+        checkpoint::load(&config, 3, 2, &device, &path).unwrap();
+    assert_eq!(extra, "note");
+    assert_eq!(resumed.step, 20);
+
+    // Identical actions right after loading …
+    let act = |t: &QtTrainer| act_of(t, &data[0], &device);
+    assert_eq!(act(&resumed), interrupted_actions, "loaded = saved");
+    // … and the same trajectory of losses afterwards (optimiser state restored).
+    for b in &data[20..] {
+        let a = straight.train_step(b);
+        let r = resumed.train_step(b);
+        assert_eq!(a, r, "step {}", a.step);
+    }
+    assert_eq!(act(&straight), act(&resumed));
+
+    // A checkpoint from another configuration is refused.
+    let other = config.clone().with_hidden(16);
+    let err = checkpoint::load::<String>(&other, 3, 2, &device, &path)
+        .err()
+        .unwrap();
+    assert!(err.to_string().contains("different configuration"), "{err}");
+}

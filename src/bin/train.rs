@@ -1,0 +1,364 @@
+//! `train`: train QT, DT or BC on a dataset and evaluate it in the dataset's environment.
+
+use std::fs::{self, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use burn::tensor::Device;
+use clap::{Parser, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use qtbench_agent::checkpoint;
+use qtbench_agent::presets::task_hyperparameters;
+use qtbench_agent::targets::TargetKind;
+use qtbench_agent::{
+    evaluate, EvalConfig, EvalResult, Method, QtConfig, QtTrainer, SamplerConfig, Selection,
+    WindowSampler,
+};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum Preset {
+    /// The paper's network (H 256, 4 layers, 4 heads, K 20, batch 256).
+    Paper,
+    /// CPU-sized: H 64, 2 layers, 1 head, K 10, batch 64.
+    Small,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum Target {
+    NStep,
+    NStepOfficial,
+    OneStep,
+}
+
+/// Train QT (or the DT / BC baselines) on a qtbench dataset, evaluating as it goes.
+///
+/// Writes <out>/log.jsonl (losses and evaluations), <out>/checkpoint/ (resumable) and
+/// <out>/result.json (last and best evaluation, labelled) atomically.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about)]
+struct Args {
+    /// Dataset directory written by `collect` (e.g. data/maze2d-umaze-v1).
+    #[arg(long)]
+    dataset: PathBuf,
+    #[arg(long, default_value = "qt")]
+    method: Method,
+    #[arg(long, value_enum, default_value = "small")]
+    preset: Preset,
+    /// Gradient steps [default: 50000 with --preset paper, 5000 with small].
+    #[arg(long)]
+    steps: Option<usize>,
+    /// η of the Q term [default: the paper's per-task value].
+    #[arg(long)]
+    eta: Option<f64>,
+    #[arg(long)]
+    grad_norm: Option<f64>,
+    #[arg(long)]
+    batch_size: Option<usize>,
+    #[arg(long)]
+    context: Option<usize>,
+    #[arg(long, value_enum, default_value = "n-step")]
+    target: Target,
+    /// Train without the critic's Q term (components ablation).
+    #[arg(long)]
+    no_train_q: bool,
+    /// Do not choose among RTG candidates by Q at inference (components ablation).
+    #[arg(long)]
+    no_infer_q: bool,
+    /// Sample the inference action from softmax(Q) instead of taking the argmax.
+    #[arg(long)]
+    softmax: bool,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Evaluate (and checkpoint) every this many steps [default: steps / 5].
+    #[arg(long)]
+    eval_every: Option<usize>,
+    #[arg(long, default_value_t = 10)]
+    eval_episodes: usize,
+    /// Output directory [default: results/train/<dataset>-<method>-s<seed>].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Start over even if <out>/checkpoint exists (by default a run resumes).
+    #[arg(long)]
+    restart: bool,
+    /// Write training curves and the last evaluation's trajectories to this .rrd file.
+    #[arg(long, value_name = "FILE.rrd")]
+    record: Option<PathBuf>,
+}
+
+/// What `result.json` holds, and what a checkpoint carries between runs.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+struct RunSummary {
+    dataset: String,
+    env_id: String,
+    method: Option<Method>,
+    seed: u64,
+    steps: usize,
+    evaluations: Vec<(usize, EvalResult)>,
+    /// The last evaluation (the number to report).
+    last: Option<(usize, EvalResult)>,
+    /// The best evaluation over training (model selection on test returns, as the paper
+    /// reports it; labelled as such).
+    best: Option<(usize, EvalResult)>,
+    train_seconds: f64,
+}
+
+fn config_from(args: &Args, env_id: &str) -> Result<QtConfig> {
+    let mut config = match args.preset {
+        Preset::Paper => QtConfig::for_method(args.method),
+        Preset::Small => QtConfig::cpu_small(args.method).with_steps(5_000),
+    };
+    let task = task_hyperparameters(env_id);
+    config = config
+        .with_grad_norm(task.grad_norm)
+        .with_rtg_scale(task.rtg_scale)
+        .with_rtg_targets(task.rtg_targets)
+        .with_seed(args.seed)
+        .with_eta(task.eta);
+    if let Some(v) = args.steps {
+        config = config.with_steps(v);
+    }
+    if let Some(v) = args.eta {
+        if !(v.is_finite() && v >= 0.0) {
+            bail!("--eta must be a finite non-negative number, got {v}");
+        }
+        config = config.with_eta(v);
+    }
+    if let Some(v) = args.grad_norm {
+        config = config.with_grad_norm(v);
+    }
+    if let Some(v) = args.batch_size {
+        config = config.with_batch_size(v);
+    }
+    if let Some(v) = args.context {
+        config = config.with_context(v);
+    }
+    let ema_start = 1000.min(config.steps / 10);
+    config = config
+        .with_target(match args.target {
+            Target::NStep => TargetKind::NStep,
+            Target::NStepOfficial => TargetKind::NStepOfficial,
+            Target::OneStep => TargetKind::OneStep,
+        })
+        .with_train_with_q(!args.no_train_q)
+        .with_infer_with_q(!args.no_infer_q)
+        .with_selection(if args.softmax {
+            Selection::Softmax
+        } else {
+            Selection::Argmax
+        })
+        // Short CPU runs cannot wait 1000 steps for the EMA target policy.
+        .with_ema_start(ema_start);
+    if config.steps == 0 || config.batch_size == 0 || config.context < 2 {
+        bail!("--steps and --batch-size must be positive and --context at least 2");
+    }
+    Ok(config.normalized())
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("json.partial");
+    fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    let dataset = qtbench_datasets::load(&args.dataset)
+        .with_context(|| format!("loading dataset {}", args.dataset.display()))?;
+    let manifest = dataset.manifest.clone();
+    let config = config_from(&args, &manifest.env_id)?;
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from("results/train").join(format!(
+            "{}-{}-s{}",
+            manifest.dataset,
+            format!("{:?}", config.method).to_lowercase(),
+            config.seed
+        ))
+    });
+    fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let device = Device::flex();
+    let (s, a) = (manifest.observation_dim, manifest.action_dim);
+    let ckpt_dir = out.join("checkpoint");
+    let log_path = out.join("log.jsonl");
+
+    let (mut trainer, mut summary) = if ckpt_dir.exists() && !args.restart {
+        let (trainer, summary): (QtTrainer, RunSummary) =
+            checkpoint::load(&config, s, a, &device, &ckpt_dir)?;
+        eprintln!("resuming {} at step {}", out.display(), trainer.step);
+        (trainer, summary)
+    } else {
+        if log_path.exists() {
+            fs::remove_file(&log_path)?;
+        }
+        let summary = RunSummary {
+            dataset: manifest.dataset.clone(),
+            env_id: manifest.env_id.clone(),
+            method: Some(config.method),
+            seed: config.seed,
+            steps: config.steps,
+            ..RunSummary::default()
+        };
+        (QtTrainer::new(config.clone(), s, a, &device), summary)
+    };
+    let mut sampler = WindowSampler::new(
+        &dataset,
+        SamplerConfig {
+            context: config.context,
+            rtg_scale: config.rtg_scale,
+            max_timestep: config.max_timestep,
+            timeouts_are_terminal: false,
+        },
+        config.seed,
+    );
+    let eval_config = EvalConfig {
+        env_id: manifest.env_id.clone(),
+        episodes: args.eval_episodes,
+        seed: 1_000 + config.seed * 100,
+        context: config.context,
+        max_timestep: config.max_timestep,
+        rtg_targets: config.rtg_targets.clone(),
+        rtg_scale: config.rtg_scale,
+        selection: config.selection,
+        delayed_reward: config.delayed_reward,
+    };
+    let eval_every = args.eval_every.unwrap_or((config.steps / 5).max(1));
+    let mut log = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .with_context(|| format!("opening {}", log_path.display()))?;
+    #[cfg(feature = "rerun")]
+    let rec = match &args.record {
+        Some(path) => Some(rerun::RecordingStreamBuilder::new("qtbench-train").save(path)?),
+        None => None,
+    };
+    #[cfg(not(feature = "rerun"))]
+    if args.record.is_some() {
+        bail!("this build has no rerun support; rebuild with the default `rerun` feature");
+    }
+
+    let bar = ProgressBar::new(config.steps as u64).with_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {per_sec} eta {eta} {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(format!("{:?} {}", config.method, manifest.dataset));
+    bar.set_position(trainer.step as u64);
+    let mut mark = Instant::now();
+    while trainer.step < config.steps {
+        // Batches are drawn per step from a generator seeded by (seed, step): resuming
+        // repeats exactly the batches the interrupted run would have drawn.
+        sampler.reseed(
+            config
+                .seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add(trainer.step as u64),
+        );
+        let batch = sampler.sample(config.batch_size);
+        let m = trainer.train_step(&batch);
+        let done = trainer.step;
+        if done % 10 == 0 || done == config.steps {
+            bar.set_position(done as u64);
+            bar.set_message(format!(
+                "bc {:.4} critic {:.3} Q {:.2}",
+                m.bc_loss, m.critic_loss, m.mean_q
+            ));
+            writeln!(
+                log,
+                "{}",
+                serde_json::json!({"kind": "train", "metrics": m})
+            )?;
+            #[cfg(feature = "rerun")]
+            if let Some(rec) = &rec {
+                rec.set_time_sequence("step", done as i64);
+                rec.log("train/bc_loss", &rerun::Scalars::single(m.bc_loss))?;
+                rec.log("train/critic_loss", &rerun::Scalars::single(m.critic_loss))?;
+                rec.log("train/mean_q", &rerun::Scalars::single(m.mean_q))?;
+            }
+        }
+        if done % eval_every == 0 || done == config.steps {
+            let (policy, critic) = trainer.inference_models();
+            let critic = critic.filter(|_| config.infer_with_q);
+            let mut positions: Vec<Vec<[f32; 2]>> = vec![Vec::new(); eval_config.episodes];
+            let result = evaluate(
+                &policy,
+                critic.as_ref(),
+                sampler.normalizer(),
+                &manifest.reference_scores,
+                &eval_config,
+                &device,
+                |_, obs| {
+                    for (e, o) in obs.iter().enumerate() {
+                        positions[e].push([o[0], o[1]]);
+                    }
+                },
+            )?;
+            let line = format!(
+                "step {done}: return {:.2}, normalised {:.1} ± {:.1}",
+                result.mean_return, result.mean_normalized, result.stderr_normalized
+            );
+            if bar.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                bar.println(line);
+            }
+            writeln!(
+                log,
+                "{}",
+                serde_json::json!({"kind": "eval", "step": done, "result": result})
+            )?;
+            #[cfg(feature = "rerun")]
+            if let Some(rec) = &rec {
+                rec.set_time_sequence("step", done as i64);
+                rec.log(
+                    "eval/normalized_score",
+                    &rerun::Scalars::single(result.mean_normalized),
+                )?;
+                if manifest.env_id.starts_with("maze2d-") {
+                    let env = qtbench_envs::make_maze2d(&manifest.env_id)?;
+                    qtbench_envs::rerun_scene::log_maze(rec, "maze", env.layout())?;
+                    let strips: Vec<Vec<[f32; 3]>> = positions
+                        .iter()
+                        .map(|p| p.iter().map(|q| [q[0], q[1], 0.0]).collect())
+                        .collect();
+                    rec.log("eval/trajectories", &rerun::LineStrips3D::new(strips))?;
+                }
+            }
+            let better = summary
+                .best
+                .as_ref()
+                .is_none_or(|(_, b)| result.mean_normalized > b.mean_normalized);
+            if better {
+                summary.best = Some((done, result.clone()));
+            }
+            summary.last = Some((done, result.clone()));
+            summary.evaluations.push((done, result));
+            summary.train_seconds += mark.elapsed().as_secs_f64();
+            mark = Instant::now();
+            checkpoint::save(&trainer, &summary, &ckpt_dir)?;
+        }
+    }
+    bar.finish_and_clear();
+    summary.steps = config.steps;
+    let result = serde_json::json!({ "config": config, "summary": summary });
+    write_atomic(
+        &out.join("result.json"),
+        &serde_json::to_vec_pretty(&result)?,
+    )?;
+    let (ls, last) = summary.last.as_ref().expect("at least one evaluation");
+    let (bs, best) = summary.best.as_ref().expect("at least one evaluation");
+    println!(
+        "{} {:?} seed {}: last (step {ls}) {:.1} ± {:.1}, best (step {bs}, selected on evaluation returns) {:.1} ± {:.1} -> {}",
+        manifest.dataset,
+        config.method,
+        config.seed,
+        last.mean_normalized,
+        last.stderr_normalized,
+        best.mean_normalized,
+        best.stderr_normalized,
+        out.display()
+    );
+    Ok(())
+}
