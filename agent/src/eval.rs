@@ -150,9 +150,9 @@ pub fn evaluate(
         let chosen: Vec<usize> = match critic {
             Some(critic) if m > 1 => {
                 let mut current = Vec::with_capacity(rows * s);
-                for e in 0..e_count {
+                for history in &states {
                     for _ in 0..m {
-                        current.extend_from_slice(&states[e][t * s..(t + 1) * s]);
+                        current.extend_from_slice(&history[t * s..(t + 1) * s]);
                     }
                 }
                 let q = critic

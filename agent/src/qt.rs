@@ -447,7 +447,7 @@ impl QtTrainer {
     /// EMA of the policy every `ema_every` steps from `ema_start`; Polyak for the critics.
     fn update_targets(&mut self) {
         let c = &self.config;
-        if self.step >= c.ema_start && self.step % c.ema_every == 0 {
+        if self.step >= c.ema_start && self.step.is_multiple_of(c.ema_every) {
             self.ema_policy =
                 soft_update(self.ema_policy.clone(), &self.policy.valid(), c.ema_decay);
         }
