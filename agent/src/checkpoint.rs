@@ -117,7 +117,7 @@ pub fn load<E: DeserializeOwned>(
         serde_json::from_slice(&text).map_err(|e| format_err(&state_path, e))?;
     let saved: QtConfig =
         serde_json::from_value(state["config"].clone()).map_err(|e| format_err(&state_path, e))?;
-    if saved.clone().with_steps(config.steps) != *config {
+    if saved != *config {
         return Err(CheckpointError::ConfigMismatch {
             path: dir.to_path_buf(),
             message: format!("saved {saved:?}"),

@@ -163,6 +163,31 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
 }
 
+/// Drops log lines written after the checkpoint at `steps_done` (by an interrupted run), so a
+/// resumed run's log has each step once.
+fn truncate_log(path: &Path, steps_done: usize) -> Result<()> {
+    let Ok(text) = fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let kept: String = text
+        .lines()
+        .filter(|line| {
+            let v: serde_json::Value = serde_json::from_str(line).unwrap_or_default();
+            match v["kind"].as_str() {
+                Some("train") => v["metrics"]["step"]
+                    .as_u64()
+                    .is_some_and(|s| (s as usize) < steps_done),
+                Some("eval") => v["step"].as_u64().is_some_and(|s| s as usize <= steps_done),
+                _ => false,
+            }
+        })
+        .flat_map(|line| [line, "\n"])
+        .collect();
+    let tmp = path.with_extension("jsonl.partial");
+    fs::write(&tmp, kept).with_context(|| format!("writing {}", tmp.display()))?;
+    fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+}
+
 fn main() -> Result<()> {
     let args = Args::parse();
     let dataset = qtbench_datasets::load(&args.dataset)
@@ -185,8 +210,14 @@ fn main() -> Result<()> {
 
     let (mut trainer, mut summary) = if ckpt_dir.exists() && !args.restart {
         let (trainer, summary): (QtTrainer, RunSummary) =
-            checkpoint::load(&config, s, a, &device, &ckpt_dir)?;
+            checkpoint::load(&config, s, a, &device, &ckpt_dir).with_context(|| {
+                format!(
+                    "resuming {} (pass --restart to start over, or choose another --out)",
+                    out.display()
+                )
+            })?;
         eprintln!("resuming {} at step {}", out.display(), trainer.step);
+        truncate_log(&log_path, trainer.step)?;
         (trainer, summary)
     } else {
         if log_path.exists() {
