@@ -16,6 +16,7 @@ use qtbench_agent::{
     evaluate, EvalConfig, EvalResult, Method, QtConfig, QtTrainer, SamplerConfig, Selection,
     WindowSampler,
 };
+use qtbench_datasets::format::write_atomic;
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -157,12 +158,6 @@ fn config_from(args: &Args, env_id: &str) -> Result<QtConfig> {
     Ok(config.normalized())
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("json.partial");
-    fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
-}
-
 /// Drops log lines written after the checkpoint at `steps_done` (by an interrupted run), so a
 /// resumed run's log has each step once.
 fn truncate_log(path: &Path, steps_done: usize) -> Result<()> {
@@ -183,9 +178,7 @@ fn truncate_log(path: &Path, steps_done: usize) -> Result<()> {
         })
         .flat_map(|line| [line, "\n"])
         .collect();
-    let tmp = path.with_extension("jsonl.partial");
-    fs::write(&tmp, kept).with_context(|| format!("writing {}", tmp.display()))?;
-    fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+    Ok(write_atomic(path, kept.as_bytes())?)
 }
 
 fn main() -> Result<()> {
