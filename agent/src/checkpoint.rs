@@ -5,6 +5,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use burn::module::Module;
+use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
 use serde::{de::DeserializeOwned, Serialize};
 
@@ -38,7 +39,37 @@ fn format_err(path: &Path, e: impl ToString) -> CheckpointError {
     }
 }
 
-const MODULES: [&str; 4] = ["policy", "ema_policy", "critic", "critic_target"];
+fn bpk(dir: &Path, name: &str) -> PathBuf {
+    dir.join(format!("{name}.bpk"))
+}
+
+fn save_module<M: Module>(module: &M, dir: &Path, name: &str) -> Result<(), CheckpointError> {
+    let file = bpk(dir, name);
+    module
+        .clone()
+        .save_file(&file)
+        .map_err(|e| format_err(&file, e))
+}
+
+fn load_module<M: Module>(module: M, dir: &Path, name: &str) -> Result<M, CheckpointError> {
+    let file = bpk(dir, name);
+    if !file.exists() {
+        return Err(format_err(&file, "missing"));
+    }
+    module
+        .try_load_file(&file)
+        .map_err(|e| format_err(&file, e))
+}
+
+fn load_optimizer(
+    optimizer: &mut ModuleOptimizer,
+    dir: &Path,
+    name: &str,
+) -> Result<ModuleOptimizer, CheckpointError> {
+    let file = bpk(dir, name);
+    let fresh = std::mem::replace(optimizer, burn::optim::AdamConfig::new().init());
+    fresh.load(&file).map_err(|e| format_err(&file, e))
+}
 
 /// Saves the trainer and `extra` (caller state such as the log of evaluations) under `dir`.
 pub fn save<E: Serialize>(
@@ -51,35 +82,20 @@ pub fn save<E: Serialize>(
         fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
     }
     fs::create_dir_all(&tmp).map_err(io(&tmp))?;
-    let file = |name: &str| tmp.join(format!("{name}.bpk"));
-    trainer
-        .policy
-        .clone()
-        .save_file(file("policy"))
-        .map_err(|e| format_err(&tmp, e))?;
-    trainer
-        .ema_policy
-        .clone()
-        .save_file(file("ema_policy"))
-        .map_err(|e| format_err(&tmp, e))?;
-    trainer
-        .critic
-        .clone()
-        .save_file(file("critic"))
-        .map_err(|e| format_err(&tmp, e))?;
-    trainer
-        .critic_target
-        .clone()
-        .save_file(file("critic_target"))
-        .map_err(|e| format_err(&tmp, e))?;
+    save_module(&trainer.policy, &tmp, "policy")?;
+    save_module(&trainer.ema_policy, &tmp, "ema_policy")?;
+    save_module(&trainer.critic, &tmp, "critic")?;
+    save_module(&trainer.critic_target, &tmp, "critic_target")?;
+    let file = bpk(&tmp, "actor_optim");
     trainer
         .actor_optim
-        .save(file("actor_optim"))
-        .map_err(|e| format_err(&tmp, e))?;
+        .save(&file)
+        .map_err(|e| format_err(&file, e))?;
+    let file = bpk(&tmp, "critic_optim");
     trainer
         .critic_optim
-        .save(file("critic_optim"))
-        .map_err(|e| format_err(&tmp, e))?;
+        .save(&file)
+        .map_err(|e| format_err(&file, e))?;
     let state = serde_json::json!({
         "step": trainer.step,
         "dims": trainer.dims(),
@@ -133,42 +149,12 @@ pub fn load<E: DeserializeOwned>(
         });
     }
     let mut trainer = QtTrainer::new(config.clone(), state_dim, action_dim, device);
-    let file = |name: &str| dir.join(format!("{name}.bpk"));
-    for name in MODULES {
-        if !file(name).exists() {
-            return Err(format_err(&file(name), "missing"));
-        }
-    }
-    trainer.policy = trainer
-        .policy
-        .try_load_file(file("policy"))
-        .map_err(|e| format_err(&file("policy"), e))?;
-    trainer.ema_policy = trainer
-        .ema_policy
-        .try_load_file(file("ema_policy"))
-        .map_err(|e| format_err(&file("ema_policy"), e))?;
-    trainer.critic = trainer
-        .critic
-        .try_load_file(file("critic"))
-        .map_err(|e| format_err(&file("critic"), e))?;
-    trainer.critic_target = trainer
-        .critic_target
-        .try_load_file(file("critic_target"))
-        .map_err(|e| format_err(&file("critic_target"), e))?;
-    let actor_optim = std::mem::replace(
-        &mut trainer.actor_optim,
-        burn::optim::AdamConfig::new().init(),
-    );
-    trainer.actor_optim = actor_optim
-        .load(file("actor_optim"))
-        .map_err(|e| format_err(&file("actor_optim"), e))?;
-    let critic_optim = std::mem::replace(
-        &mut trainer.critic_optim,
-        burn::optim::AdamConfig::new().init(),
-    );
-    trainer.critic_optim = critic_optim
-        .load(file("critic_optim"))
-        .map_err(|e| format_err(&file("critic_optim"), e))?;
+    trainer.policy = load_module(trainer.policy, dir, "policy")?;
+    trainer.ema_policy = load_module(trainer.ema_policy, dir, "ema_policy")?;
+    trainer.critic = load_module(trainer.critic, dir, "critic")?;
+    trainer.critic_target = load_module(trainer.critic_target, dir, "critic_target")?;
+    trainer.actor_optim = load_optimizer(&mut trainer.actor_optim, dir, "actor_optim")?;
+    trainer.critic_optim = load_optimizer(&mut trainer.critic_optim, dir, "critic_optim")?;
     trainer.step = state["step"]
         .as_u64()
         .ok_or_else(|| format_err(&state_path, "missing `step`"))? as usize;
