@@ -273,6 +273,19 @@ fn device_rng_lock() -> std::sync::MutexGuard<'static, ()> {
         .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
+impl BatchTensors {
+    /// The actions `policy` predicts at every position of these windows.
+    pub fn predict_with(&self, policy: &Ctp) -> Tensor<3> {
+        policy.forward(
+            self.returns_to_go.clone(),
+            self.states.clone(),
+            self.actions.clone(),
+            self.timesteps.clone(),
+            self.padding.clone(),
+        )
+    }
+}
+
 /// The networks and optimiser state of one training run.
 pub struct QtTrainer {
     pub config: QtConfig,
@@ -363,13 +376,7 @@ impl QtTrainer {
         let [b, k, _] = plain.states.dims();
         let (s, a) = (self.state_dim, self.action_dim);
         // â ~ π_θ'(window), then min Q'(s_t, â_t) at every position.
-        let next_actions = self.ema_policy.forward(
-            plain.returns_to_go.clone(),
-            plain.states.clone(),
-            plain.actions.clone(),
-            plain.timesteps.clone(),
-            plain.padding.clone(),
-        );
+        let next_actions = plain.predict_with(&self.ema_policy);
         let bootstrap = self
             .critic_target
             .min_q(
@@ -407,13 +414,7 @@ impl QtTrainer {
     fn actor_step(&mut self, online: &BatchTensors, lr: f64, swap: bool) -> (f64, (f64, f64), f64) {
         let [b, k, _] = online.states.dims();
         let (s, a) = (self.state_dim, self.action_dim);
-        let predicted = self.policy.forward(
-            online.returns_to_go.clone(),
-            online.states.clone(),
-            online.actions.clone(),
-            online.timesteps.clone(),
-            online.padding.clone(),
-        );
+        let predicted = online.predict_with(&self.policy);
         let mask = online.mask.clone();
         let valid = mask.clone().sum().clamp_min(1.0);
         let per_step = (predicted.clone() - online.actions.clone())

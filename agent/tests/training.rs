@@ -110,9 +110,8 @@ fn dt_and_bc_train_without_a_critic() {
 
 fn act_of(trainer: &QtTrainer, probe: &WindowBatch, device: &Device) -> Vec<f32> {
     let (policy, _) = trainer.inference_models();
-    let x = qtbench_agent::qt::BatchTensors::new(probe, device);
-    policy
-        .forward(x.returns_to_go, x.states, x.actions, x.timesteps, x.padding)
+    qtbench_agent::qt::BatchTensors::new(probe, device)
+        .predict_with(&policy)
         .into_data()
         .try_to_vec::<f32>()
         .unwrap()

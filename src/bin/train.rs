@@ -255,7 +255,14 @@ fn main() -> Result<()> {
         .with_context(|| format!("opening {}", log_path.display()))?;
     #[cfg(feature = "rerun")]
     let rec = match &args.record {
-        Some(path) => Some(rerun::RecordingStreamBuilder::new("qtbench-train").save(path)?),
+        Some(path) => {
+            let rec = rerun::RecordingStreamBuilder::new("qtbench-train").save(path)?;
+            if manifest.env_id.starts_with("maze2d-") {
+                let env = qtbench_envs::make_maze2d(&manifest.env_id)?;
+                qtbench_envs::rerun_scene::log_maze(&rec, "maze", env.layout())?;
+            }
+            Some(rec)
+        }
         None => None,
     };
     #[cfg(not(feature = "rerun"))]
@@ -341,8 +348,6 @@ fn main() -> Result<()> {
                     &rerun::Scalars::single(result.mean_normalized),
                 )?;
                 if manifest.env_id.starts_with("maze2d-") {
-                    let env = qtbench_envs::make_maze2d(&manifest.env_id)?;
-                    qtbench_envs::rerun_scene::log_maze(rec, "maze", env.layout())?;
                     let strips: Vec<Vec<[f32; 3]>> = positions
                         .iter()
                         .map(|p| p.iter().map(|q| [q[0], q[1], 0.0]).collect())
