@@ -56,6 +56,8 @@ pub enum EnvError {
     },
     #[error("`{env}` was stepped before reset")]
     NotReset { env: String },
+    #[error("`{env}`'s physics produced a non-finite state at step {step}; reset it")]
+    Unstable { env: String, step: usize },
 }
 
 /// A Gymnasium-shaped environment: `reset(seed)` then `step(action)` until `terminated` or

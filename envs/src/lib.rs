@@ -3,11 +3,14 @@
 //! Every environment implements the Gymnasium-shaped [`Env`] trait and is built by id through
 //! the [`registry`]. This crate knows nothing about learning.
 
+pub mod delayed;
 pub mod env;
+pub mod locomotion;
 pub mod maze2d;
 pub mod registry;
 #[cfg(feature = "rerun")]
 pub mod rerun_scene;
 
+pub use delayed::DelayedReward;
 pub use env::{BoxSpace, Env, EnvError, Step};
-pub use registry::{ids, make, make_maze2d, spec, EnvSpec};
+pub use registry::{base_ids, ids, make, make_locomotion, make_maze2d, spec, EnvSpec};

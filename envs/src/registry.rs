@@ -1,6 +1,8 @@
 //! Environment ids in the D4RL style and the constructors behind them.
 
+use crate::delayed::{DelayedReward, DELAYED_SUFFIX};
 use crate::env::{Env, EnvError};
+use crate::locomotion::{self, LocomotionEnv, LOCOMOTION_IDS};
 use crate::maze2d::{Maze2dEnv, MazeLayout, RewardKind, LAYOUT_NAMES};
 
 /// What the registry knows about an id without building the environment.
@@ -12,15 +14,24 @@ pub struct EnvSpec {
     pub max_episode_steps: usize,
 }
 
-/// Every registered id, in a stable order.
-pub fn ids() -> Vec<String> {
+/// Every base id (without the `-delayed` suffix), in a stable order.
+pub fn base_ids() -> Vec<String> {
     let mut ids = Vec::new();
     for name in LAYOUT_NAMES {
         let layout = MazeLayout::by_name(name).expect("built-in layout");
         ids.push(format!("maze2d-{name}-v{}", layout.version));
         ids.push(format!("maze2d-{name}-dense-v{}", layout.version));
     }
+    ids.extend(LOCOMOTION_IDS.iter().map(|id| id.to_string()));
     ids
+}
+
+/// Every registered id: each base id and its delayed-reward variant.
+pub fn ids() -> Vec<String> {
+    base_ids()
+        .into_iter()
+        .flat_map(|id| [format!("{id}{DELAYED_SUFFIX}"), id].into_iter().rev())
+        .collect()
 }
 
 fn unknown(id: &str) -> EnvError {
@@ -45,12 +56,26 @@ pub fn make_maze2d(id: &str) -> Result<Maze2dEnv, EnvError> {
     Ok(Maze2dEnv::new(id, layout, reward_kind))
 }
 
-/// Builds any registered environment by id.
+/// Builds a locomotion task by id (`hopper-like-v0`, …).
+pub fn make_locomotion(id: &str) -> Result<LocomotionEnv, EnvError> {
+    locomotion::task(id)
+        .map(LocomotionEnv::new)
+        .ok_or_else(|| unknown(id))
+}
+
+/// Builds any registered environment by id; `<id>-delayed` wraps `<id>` in [`DelayedReward`].
 pub fn make(id: &str) -> Result<Box<dyn Env>, EnvError> {
+    if let Some(base) = id.strip_suffix(DELAYED_SUFFIX) {
+        if base.ends_with(DELAYED_SUFFIX) {
+            return Err(unknown(id));
+        }
+        let inner = make(base).map_err(|_| unknown(id))?;
+        return Ok(Box::new(DelayedReward::new(inner)));
+    }
     if id.starts_with("maze2d-") {
         return Ok(Box::new(make_maze2d(id)?));
     }
-    Err(unknown(id))
+    Ok(Box::new(make_locomotion(id)?))
 }
 
 /// The spec of a registered id.
@@ -71,13 +96,24 @@ mod tests {
     #[test]
     fn every_listed_id_builds_and_reports_itself() {
         let ids = ids();
-        assert_eq!(ids.len(), 8);
+        assert_eq!(ids.len(), 22);
+        assert!(ids.contains(&"hopper-like-v0-delayed".to_string()));
+        assert!(ids.contains(&"maze2d-umaze-v1-delayed".to_string()));
         assert!(ids.contains(&"maze2d-open-v0".to_string()));
         assert!(ids.contains(&"maze2d-large-dense-v1".to_string()));
         for id in &ids {
             let env = make(id).unwrap();
             assert_eq!(env.id(), id);
-            assert_eq!(env.observation_dim(), 4);
+        }
+        assert_eq!(spec("maze2d-umaze-v1").unwrap().observation_dim, 4);
+        for (id, obs, act) in [
+            ("hopper-like-v0", 11, 3),
+            ("halfcheetah-like-v0", 17, 6),
+            ("walker2d-like-v0-delayed", 17, 6),
+        ] {
+            let spec = spec(id).unwrap();
+            assert_eq!((spec.observation_dim, spec.action_dim), (obs, act), "{id}");
+            assert_eq!(spec.max_episode_steps, 1000);
         }
         assert_eq!(spec("maze2d-medium-v1").unwrap().max_episode_steps, 600);
     }
@@ -88,6 +124,7 @@ mod tests {
             "maze2d-umaze-v0",
             "maze2d-huge-v1",
             "hopper-v3",
+            "hopper-like-v0-delayed-delayed",
             "maze2d-umaze",
             "",
         ] {
