@@ -1,26 +1,100 @@
 //! Dataset collection by id: picks the behaviour generator, runs it and writes the manifest.
+//!
+//! Ids: maze2d env ids (`maze2d-umaze-v1`, …), locomotion datasets
+//! (`hopper-like-medium-replay-v0`, …), and any of them with `-delayed` appended, which
+//! collects the same data and moves each episode's return onto its last step.
+
+use std::path::PathBuf;
 
 use qtbench_envs::{make_maze2d, EnvError};
 use serde::{Deserialize, Serialize};
 
-use crate::format::{GeneratorInfo, Manifest, TrajectorySplit, Transitions, FORMAT_VERSION};
+use crate::format::{
+    DatasetError, GeneratorInfo, Manifest, TrajectorySplit, Transitions, FORMAT_VERSION,
+};
+use crate::locomotion::{
+    behaviour_policies, collect_locomotion, ArsProgress, LocomotionCollectConfig,
+    LocomotionDatasetId,
+};
 use crate::maze2d::{collect_maze2d, Maze2dCollectConfig};
 use crate::reference::reference_scores;
+use crate::relabel::{relabel_delayed, RewardRelabel};
+
+/// Suffix of delayed-reward dataset ids.
+pub const DELAYED_SUFFIX: &str = "-delayed";
+
+/// Why a dataset could not be collected.
+#[derive(Debug, thiserror::Error)]
+pub enum CollectError {
+    #[error("unknown dataset id `{id}`; run `collect --list` for the known ids")]
+    UnknownDataset { id: String },
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+}
 
 /// User-facing knobs of `collect`; everything else comes from the dataset id.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct CollectOptions {
-    /// Transitions to record; `None` is the dataset's default (D4RL's size for maze2d).
+    /// Transitions to record; `None` is the dataset's default (see [`default_transitions`]).
     pub transitions: Option<usize>,
     pub seed: u64,
     /// Gaussian action-noise standard deviation; `None` is the generator's default.
     pub action_noise: Option<f32>,
+    /// Directory caching trained behaviour policies (locomotion); `None` trains every time.
+    pub policy_cache: Option<PathBuf>,
+    /// Worker threads for behaviour training; 0 = all cores. Results do not depend on it.
+    pub threads: usize,
+    /// ARS iterations for locomotion behaviour policies; `None` is the body's default.
+    pub ars_iterations: Option<usize>,
+}
+
+/// What a long collection reports while it runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CollectProgress {
+    /// Training the behaviour policy (ARS) of a locomotion body.
+    Training {
+        iteration: usize,
+        iterations: usize,
+        eval_return: f64,
+        rollout_return: f64,
+    },
+    /// Recording transitions.
+    Collecting { done: usize, total: usize },
+}
+
+/// Every dataset id `collect` knows, in a stable order.
+pub fn dataset_ids() -> Vec<String> {
+    let mut ids: Vec<String> = qtbench_envs::ids()
+        .into_iter()
+        .filter(|id| id.starts_with("maze2d-"))
+        .collect();
+    ids.extend(crate::locomotion::dataset_ids());
+    ids
+}
+
+fn unknown(id: &str) -> CollectError {
+    CollectError::UnknownDataset { id: id.to_string() }
 }
 
 /// Transitions a dataset id collects by default.
-pub fn default_transitions(dataset_id: &str) -> Result<usize, EnvError> {
-    let env = make_maze2d(dataset_id)?;
+pub fn default_transitions(dataset_id: &str) -> Result<usize, CollectError> {
+    let base = dataset_id
+        .strip_suffix(DELAYED_SUFFIX)
+        .unwrap_or(dataset_id);
+    if let Some(id) = LocomotionDatasetId::parse(base) {
+        return Ok(id.level.default_transitions());
+    }
+    let env = make_maze2d(base).map_err(|_| unknown(dataset_id))?;
     Ok(Maze2dCollectConfig::d4rl_default(env.layout()).transitions)
+}
+
+fn threads(options: &CollectOptions) -> usize {
+    match options.threads {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
+    }
 }
 
 /// Runs the behaviour generator of `dataset_id` and returns the data with its manifest
@@ -28,9 +102,23 @@ pub fn default_transitions(dataset_id: &str) -> Result<usize, EnvError> {
 pub fn collect(
     dataset_id: &str,
     options: &CollectOptions,
-    progress: &mut dyn FnMut(usize),
-) -> Result<(Manifest, Transitions), EnvError> {
-    let mut env = make_maze2d(dataset_id)?;
+    progress: &mut dyn FnMut(CollectProgress),
+) -> Result<(Manifest, Transitions), CollectError> {
+    if let Some(base) = dataset_id.strip_suffix(DELAYED_SUFFIX) {
+        if base.ends_with(DELAYED_SUFFIX) {
+            return Err(unknown(dataset_id));
+        }
+        let (mut manifest, mut data) = collect(base, options, progress)?;
+        relabel_delayed(&mut data);
+        manifest.dataset = dataset_id.to_string();
+        manifest.env_id = format!("{}{DELAYED_SUFFIX}", manifest.env_id);
+        manifest.reward_relabel = RewardRelabel::Delayed;
+        return Ok((manifest, data));
+    }
+    if let Some(id) = LocomotionDatasetId::parse(dataset_id) {
+        return collect_locomotion_dataset(&id, options, progress);
+    }
+    let mut env = make_maze2d(dataset_id).map_err(|_| unknown(dataset_id))?;
     let mut config = Maze2dCollectConfig::d4rl_default(env.layout());
     config.seed = options.seed;
     if let Some(n) = options.transitions {
@@ -39,26 +127,109 @@ pub fn collect(
     if let Some(noise) = options.action_noise {
         config.action_noise = noise;
     }
-    let data = collect_maze2d(&mut env, &config, progress)?;
-    let manifest = Manifest {
-        format_version: FORMAT_VERSION,
-        dataset: dataset_id.to_string(),
-        env_id: dataset_id.to_string(),
-        generator: GeneratorInfo {
+    let total = config.transitions;
+    let data = collect_maze2d(&mut env, &config, &mut |done| {
+        progress(CollectProgress::Collecting { done, total })
+    })?;
+    let manifest = manifest(
+        dataset_id,
+        dataset_id,
+        GeneratorInfo {
             name: "maze2d-waypoint-planner".into(),
             params: serde_json::to_value(&config).expect("config serialises"),
         },
-        seed: options.seed,
+        options.seed,
+        &data,
+        TrajectorySplit::GoalSwitches,
+        reference_scores(dataset_id)?,
+    );
+    Ok((manifest, data))
+}
+
+fn collect_locomotion_dataset(
+    id: &LocomotionDatasetId,
+    options: &CollectOptions,
+    progress: &mut dyn FnMut(CollectProgress),
+) -> Result<(Manifest, Transitions), CollectError> {
+    let mut config = LocomotionCollectConfig::new(id, options.seed);
+    if let Some(n) = options.transitions {
+        config.transitions = n;
+    }
+    if let Some(noise) = options.action_noise {
+        config.action_noise = noise;
+    }
+    if let Some(n) = options.ars_iterations {
+        config.ars.iterations = n;
+        config.ars.eval_every = config.ars.eval_every.min(n.max(1));
+    }
+    let iterations = config.ars.iterations;
+    let policies = behaviour_policies(
+        &id.base_env_id,
+        &config.ars,
+        options.policy_cache.as_deref(),
+        threads(options),
+        &mut |p: &ArsProgress| {
+            progress(CollectProgress::Training {
+                iteration: p.iteration,
+                iterations,
+                eval_return: p.last_eval_return,
+                rollout_return: p.rollout_return,
+            })
+        },
+    )?;
+    let total = config.transitions;
+    let data = collect_locomotion(id, &config, &policies, threads(options), &mut |done| {
+        progress(CollectProgress::Collecting { done, total })
+    })?;
+    let medium = &policies.run.checkpoints[policies.medium_index(config.medium_fraction)];
+    let params = serde_json::json!({
+        "config": config,
+        "medium_checkpoint": { "iteration": medium.iteration, "eval_return": medium.eval_return },
+        "expert_checkpoint": {
+            "iteration": policies.run.last().iteration,
+            "eval_return": policies.run.last().eval_return,
+        },
+    });
+    let manifest = manifest(
+        &id.id(),
+        &id.base_env_id,
+        GeneratorInfo {
+            name: "ars-linear-policy".into(),
+            params,
+        },
+        options.seed,
+        &data,
+        TrajectorySplit::Timeouts,
+        policies.reference,
+    );
+    Ok((manifest, data))
+}
+
+fn manifest(
+    dataset_id: &str,
+    env_id: &str,
+    generator: GeneratorInfo,
+    seed: u64,
+    data: &Transitions,
+    split: TrajectorySplit,
+    reference_scores: crate::format::ReferenceScores,
+) -> Manifest {
+    Manifest {
+        format_version: FORMAT_VERSION,
+        dataset: dataset_id.to_string(),
+        env_id: env_id.to_string(),
+        generator,
+        seed,
         transitions: data.len(),
         observation_dim: data.observation_dim,
         action_dim: data.action_dim,
         episodes: data.trajectories(TrajectorySplit::Timeouts).len(),
         goal_segments: data.trajectories(TrajectorySplit::GoalSwitches).len(),
-        trajectory_split: TrajectorySplit::GoalSwitches,
-        reference_scores: reference_scores(dataset_id)?,
+        trajectory_split: split,
+        reference_scores,
+        reward_relabel: RewardRelabel::None,
         data_file: String::new(),
         sha256: String::new(),
         created_by: format!("qtbench-datasets {}", env!("CARGO_PKG_VERSION")),
-    };
-    Ok((manifest, data))
+    }
 }

@@ -133,6 +133,9 @@ pub struct Manifest {
     /// The split the qtbench suite trains on.
     pub trajectory_split: TrajectorySplit,
     pub reference_scores: ReferenceScores,
+    /// Relabelling applied to the rewards after collection (absent in older manifests: none).
+    #[serde(default)]
+    pub reward_relabel: crate::relabel::RewardRelabel,
     pub data_file: String,
     pub sha256: String,
     pub created_by: String,

@@ -5,14 +5,19 @@
 
 pub mod collect;
 pub mod format;
+pub mod locomotion;
 pub mod maze2d;
 #[cfg(feature = "rerun")]
 pub mod record;
 pub mod reference;
+pub mod relabel;
 
-pub use collect::{collect, default_transitions, CollectOptions};
+pub use collect::{
+    collect, dataset_ids, default_transitions, CollectError, CollectOptions, CollectProgress,
+};
 pub use format::{
     load, load_manifest, save, Dataset, DatasetError, Manifest, ReferenceScores, TrajectorySplit,
     Transitions,
 };
 pub use reference::{normalized_score, reference_scores};
+pub use relabel::{relabel_delayed, RewardRelabel};

@@ -61,3 +61,45 @@ pub fn record_maze2d(
     rec.flush_blocking()?;
     Ok(())
 }
+
+/// Writes `path` (`.rrd`) with a locomotion body replayed from the first `max_steps`
+/// transitions of `data`: the link capsules on a `step` timeline, plus reward and torso height.
+///
+/// Observations exclude the root x (as in Gymnasium), so the body is placed at an x integrated
+/// from the observed forward velocity; heights, angles and the gait are exact.
+pub fn record_locomotion(
+    path: &Path,
+    env_id: &str,
+    data: &Transitions,
+    max_steps: usize,
+) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let base = env_id.strip_suffix("-delayed").unwrap_or(env_id);
+    let mut env = qtbench_envs::make_locomotion(base)?;
+    let dt = env.task().control_period;
+    let rec = rerun::RecordingStreamBuilder::new("qtbench-collect").save(path)?;
+    qtbench_envs::rerun_scene::log_floor(&rec, "scene")?;
+    let dof = env.body().dof();
+    let mut x = 0.0f32;
+    let steps = data.len().min(max_steps);
+    for t in 0..steps {
+        let o = data.next_observation(t);
+        let qpos: Vec<f32> = std::iter::once(x)
+            .chain(o[..dof - 1].iter().copied())
+            .collect();
+        let qvel = &o[dof - 1..];
+        x += qvel[0] * dt;
+        env.set_mujoco_state(&qpos, qvel);
+        rec.set_time_sequence("step", t as i64);
+        qtbench_envs::rerun_scene::log_body(&rec, "body", env.body())?;
+        rec.log(
+            "dataset/reward",
+            &rerun::Scalars::single(data.rewards[t] as f64),
+        )?;
+        rec.log("dataset/torso_height", &rerun::Scalars::single(o[0] as f64))?;
+        if data.terminals[t] || data.timeouts[t] {
+            x = 0.0;
+        }
+    }
+    rec.flush_blocking()?;
+    Ok(())
+}

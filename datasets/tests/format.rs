@@ -47,6 +47,7 @@ fn manifest(n: usize) -> Manifest {
             episodes: 1,
             seed: 0,
         },
+        reward_relabel: Default::default(),
         data_file: String::new(),
         sha256: String::new(),
         created_by: "test".into(),

@@ -137,6 +137,7 @@ fn collect_by_id_fills_the_manifest() {
         transitions: Some(3_000),
         seed: 2,
         action_noise: None,
+        ..Default::default()
     };
     let (manifest, data) = collect("maze2d-open-dense-v0", &options, &mut |_| {}).unwrap();
     assert_eq!(manifest.transitions, 3_000);

@@ -297,9 +297,22 @@ fn bad_actions_are_errors_and_leave_the_state_untouched() {
 
 #[test]
 fn episodes_are_deterministic_for_a_seed() {
-    let rollout = |id: &str, seed: u64| {
+    let rollout = |id: &str, seed: u64, warm_up: bool| {
         let mut env = make(id).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(4);
+        if warm_up {
+            // An earlier episode must leave nothing behind (contacts, solver warm starts).
+            env.reset(Some(99));
+            for _ in 0..50 {
+                if env
+                    .step(&vec![0.7; env.action_space().dim()])
+                    .unwrap()
+                    .terminated
+                {
+                    break;
+                }
+            }
+        }
         let mut trace = env.reset(Some(seed));
         for _ in 0..200 {
             let a: Vec<f32> = (0..env.action_space().dim())
@@ -315,9 +328,14 @@ fn episodes_are_deterministic_for_a_seed() {
         trace
     };
     for id in LOCOMOTION_IDS {
-        let a = rollout(id, 7);
-        assert_eq!(a, rollout(id, 7), "{id}");
-        assert_ne!(a, rollout(id, 8), "{id}");
+        let a = rollout(id, 7, false);
+        assert_eq!(a, rollout(id, 7, false), "{id}");
+        assert_eq!(
+            a,
+            rollout(id, 7, true),
+            "{id}: history leaked into the episode"
+        );
+        assert_ne!(a, rollout(id, 8, false), "{id}");
     }
 }
 

@@ -6,37 +6,59 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
-use qtbench_datasets::{collect, default_transitions, load, save, CollectOptions};
+use qtbench_datasets::{
+    collect, dataset_ids, default_transitions, load, save, CollectOptions, CollectProgress,
+};
 
 /// Generate a seeded, checksummed behaviour dataset (`data.npz` + `manifest.json`).
 ///
 /// maze2d ids use D4RL's generator: a grid planner and waypoint controller driving to random
-/// goal cells in one continuous run, rewards labelled against the fixed goal. The same id, seed
-/// and arguments always give a byte-identical `data.npz`.
+/// goal cells in one continuous run, rewards labelled against the fixed goal.
+///
+/// Locomotion ids (`hopper-like-medium-v0`, levels random, medium, medium-replay, expert,
+/// medium-expert; bodies hopper, halfcheetah, walker2d) use linear policies trained by
+/// Augmented Random Search on first use and cached under --policy-cache (minutes per body).
+///
+/// Any id with `-delayed` appended holds the same data with each episode's return moved onto
+/// its last step. The same id, seed and arguments always give a byte-identical `data.npz`.
 #[derive(Debug, Parser)]
 #[command(version, about, long_about)]
 struct Args {
-    /// Dataset / environment id, e.g. maze2d-umaze-v1 (see --list).
+    /// Dataset id, e.g. maze2d-umaze-v1 or hopper-like-medium-replay-v0-delayed (see --list).
     #[arg(required_unless_present = "list")]
     dataset: Option<String>,
-    /// Transitions to collect [default: D4RL's size: open/umaze 1M, medium 2M, large 4M].
+    /// Transitions to collect [default: maze2d as D4RL: open/umaze 1M, medium 2M, large 4M;
+    /// locomotion a fifth of D4RL: 200k, medium-expert 400k, medium-replay at most 200k].
     #[arg(long)]
     steps: Option<usize>,
     /// Seed of the behaviour run (reset, goals, waypoint jitter, action noise).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Standard deviation of Gaussian action noise [default: 0, as D4RL without --noisy].
+    /// Standard deviation of Gaussian action noise [default: maze2d 0, as D4RL without
+    /// --noisy; locomotion medium/expert/medium-expert 0.1, random and medium-replay 0].
     #[arg(long, value_name = "SIGMA", allow_negative_numbers = true)]
     noise: Option<f32>,
     /// Output directory [default: data/<dataset>].
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Write a rerun recording of the maze and the trajectories to this .rrd file.
+    /// Write a rerun recording to this .rrd file: the maze and trajectories, or the body's
+    /// capsules replayed step by step.
     #[arg(long, value_name = "FILE.rrd")]
     record: Option<PathBuf>,
     /// Transitions written to the recording (from the start of the data).
     #[arg(long, default_value_t = 20_000)]
     record_steps: usize,
+    /// Where trained behaviour policies (ARS runs and reference scores) are cached.
+    #[arg(long, default_value = "data/policies")]
+    policy_cache: PathBuf,
+    /// ARS iterations for a locomotion behaviour policy [default: hopper 200, walker2d 300,
+    /// halfcheetah 300].
+    #[arg(long)]
+    ars_iterations: Option<usize>,
+    /// Worker threads for behaviour-policy training [default: all cores]; results do not
+    /// depend on it.
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
     /// Regenerate even if an identical dataset already exists in the output directory.
     #[arg(long)]
     force: bool,
@@ -48,7 +70,7 @@ struct Args {
 fn main() -> Result<()> {
     let args = Args::parse();
     if args.list {
-        for id in qtbench_envs::ids() {
+        for id in dataset_ids() {
             println!("{id}");
         }
         return Ok(());
@@ -59,6 +81,9 @@ fn main() -> Result<()> {
             bail!("--noise must be a finite, non-negative standard deviation, got {noise}");
         }
     }
+    if args.ars_iterations == Some(0) {
+        bail!("--ars-iterations must be at least 1");
+    }
     let total = match args.steps {
         Some(0) => bail!("--steps must be at least 1"),
         Some(n) => n,
@@ -68,6 +93,9 @@ fn main() -> Result<()> {
         transitions: Some(total),
         seed: args.seed,
         action_noise: args.noise,
+        policy_cache: Some(args.policy_cache.clone()),
+        threads: args.threads,
+        ars_iterations: args.ars_iterations,
     };
     let out = args
         .out
@@ -75,16 +103,48 @@ fn main() -> Result<()> {
         .unwrap_or_else(|| PathBuf::from("data").join(&id));
     let started = Instant::now();
 
-    let bar = ProgressBar::new(total as u64).with_style(
-        ProgressStyle::with_template(
-            "{msg} [{bar:40}] {human_pos}/{human_len} {per_sec} eta {eta}",
-        )
-        .expect("valid template")
-        .progress_chars("=> "),
-    );
-    bar.set_message(format!("collect {id}"));
-    let (manifest, data) = collect(&id, &options, &mut |done| bar.set_position(done as u64))?;
-    bar.finish_and_clear();
+    // One bar at a time: ARS iterations (locomotion, first use only), then transitions.
+    let bar_style = |template: &str| {
+        ProgressStyle::with_template(template)
+            .expect("valid template")
+            .progress_chars("=> ")
+    };
+    let mut training: Option<ProgressBar> = None;
+    let mut collecting: Option<ProgressBar> = None;
+    let (manifest, data) = collect(&id, &options, &mut |p| match p {
+        CollectProgress::Training {
+            iteration,
+            iterations,
+            eval_return,
+            rollout_return,
+        } => {
+            let bar = training.get_or_insert_with(|| {
+                ProgressBar::new(iterations as u64).with_style(bar_style(
+                    "{msg} [{bar:30}] iteration {pos}/{len} eta {eta}",
+                ))
+            });
+            bar.set_position(iteration as u64);
+            bar.set_message(format!(
+                "ARS behaviour policy: eval return {eval_return:.1}, rollouts {rollout_return:.1}"
+            ));
+        }
+        CollectProgress::Collecting { done, total } => {
+            if let Some(bar) = training.take() {
+                bar.finish_and_clear();
+            }
+            let bar = collecting.get_or_insert_with(|| {
+                let bar = ProgressBar::new(total as u64).with_style(bar_style(
+                    "{msg} [{bar:40}] {human_pos}/{human_len} {per_sec} eta {eta}",
+                ));
+                bar.set_message(format!("collect {id}"));
+                bar
+            });
+            bar.set_position(done as u64)
+        }
+    })?;
+    for bar in training.into_iter().chain(collecting) {
+        bar.finish_and_clear();
+    }
 
     let existing = load(&out)
         .ok()
@@ -122,9 +182,17 @@ fn record(
     data: &qtbench_datasets::Transitions,
     steps: usize,
 ) -> Result<()> {
-    let env = qtbench_envs::make_maze2d(id)?;
-    qtbench_datasets::record::record_maze2d(path, env.layout(), data, steps)
-        .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
+    let env_id = id.strip_suffix("-delayed").unwrap_or(id);
+    let written = match qtbench_envs::make_maze2d(env_id) {
+        Ok(env) => qtbench_datasets::record::record_maze2d(path, env.layout(), data, steps),
+        Err(_) => {
+            let manifest_env = qtbench_datasets::locomotion::LocomotionDatasetId::parse(id)
+                .map(|d| d.base_env_id)
+                .ok_or_else(|| anyhow::anyhow!("no recording for `{id}`"))?;
+            qtbench_datasets::record::record_locomotion(path, &manifest_env, data, steps)
+        }
+    };
+    written.map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
     eprintln!("recording written to {}", path.display());
     Ok(())
 }

@@ -193,6 +193,13 @@ impl Env for LocomotionEnv {
         if let Some(seed) = seed {
             self.rng = ChaCha8Rng::seed_from_u64(seed);
         }
+        // A fresh world: rapier keeps warm-start impulses, contact manifolds and broad-phase
+        // state between steps, which would make an episode depend on the ones before it.
+        self.body = PlanarBody::new(
+            self.task.morphology.clone(),
+            self.task.control_period,
+            self.task.physics,
+        );
         let mut qpos = self.initial_qpos();
         let mut qvel = vec![0.0; qpos.len()];
         match self.task.reset_noise {
