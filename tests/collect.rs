@@ -98,7 +98,12 @@ fn unknown_ids_and_bad_flags_fail_with_clear_messages() {
     assert!(stdout(&help).contains("--steps") && stdout(&help).contains("--record"));
 
     let list = collect(&["--list"]);
-    assert!(stdout(&list).lines().any(|l| l == "maze2d-large-dense-v1"));
+    for id in [
+        "maze2d-large-dense-v1",
+        "walker2d-like-medium-replay-v0-delayed",
+    ] {
+        assert!(stdout(&list).lines().any(|l| l == id), "{id} not listed");
+    }
 }
 
 #[cfg(feature = "rerun")]
@@ -140,4 +145,70 @@ fn the_recording_decodes_and_holds_the_maze_and_the_trajectories() {
     ] {
         assert!(entities.contains(path), "{path} missing from {entities:?}");
     }
+}
+
+/// Entity paths in an `.rrd` file.
+#[cfg(feature = "rerun")]
+fn recorded_entities(rrd: &Path) -> std::collections::BTreeSet<String> {
+    let reader = std::io::BufReader::new(std::fs::File::open(rrd).unwrap());
+    let mut entities = std::collections::BTreeSet::new();
+    for msg in rerun::external::re_log_encoding::DecoderApp::decode_eager(reader).unwrap() {
+        if let rerun::log::LogMsg::ArrowMsg(_, arrow) = &msg.expect("every message decodes") {
+            let chunk = rerun::log::Chunk::from_arrow_msg(arrow).unwrap();
+            entities.insert(chunk.entity_path().to_string());
+        }
+    }
+    entities
+}
+
+#[test]
+fn collect_trains_caches_and_reuses_a_locomotion_behaviour_policy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("policies");
+    let rrd = tmp.path().join("hopper.rrd");
+    let run_once = |out: &Path| {
+        let mut args = vec![
+            "hopper-like-medium-v0-delayed",
+            "--steps",
+            "3000",
+            "--ars-iterations",
+            "4",
+            "--policy-cache",
+            cache.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        if cfg!(feature = "rerun") {
+            args.extend(["--record", rrd.to_str().unwrap(), "--record-steps", "300"]);
+        }
+        let run = collect(&args);
+        assert!(run.status.success(), "{}", stderr(&run));
+        stdout(&run)
+    };
+    let summary = run_once(&tmp.path().join("a"));
+    assert!(summary.contains("3000 transitions"), "{summary}");
+    assert!(cache.join("hopper-like-v0/ars-seed0.json").exists());
+    // The second run reads the cached policies and writes the same bytes.
+    run_once(&tmp.path().join("b"));
+    assert_eq!(sha_of(&tmp.path().join("a")), sha_of(&tmp.path().join("b")));
+    let dataset = qtbench_datasets::load(&tmp.path().join("a")).unwrap();
+    assert_eq!(dataset.manifest.env_id, "hopper-like-v0-delayed");
+    assert_eq!(
+        dataset.manifest.reward_relabel,
+        qtbench_datasets::RewardRelabel::Delayed
+    );
+    #[cfg(feature = "rerun")]
+    {
+        let entities = recorded_entities(&rrd);
+        for path in ["/scene/floor", "/body/links", "/dataset/reward"] {
+            assert!(entities.contains(path), "{path} missing from {entities:?}");
+        }
+    }
+    let bad = collect(&["hopper-like-v0", "--steps", "10"]);
+    assert!(!bad.status.success());
+    assert!(
+        stderr(&bad).contains("unknown dataset id `hopper-like-v0`"),
+        "{}",
+        stderr(&bad)
+    );
 }

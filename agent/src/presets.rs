@@ -1,5 +1,7 @@
 //! Per-task hyper-parameters from the paper (Table 9) and the official code's RTG targets.
 
+use qtbench_datasets::{Manifest, RewardRelabel};
+
 /// The task-specific part of a QT configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TaskHyperparameters {
@@ -7,16 +9,66 @@ pub struct TaskHyperparameters {
     pub grad_norm: f64,
     pub rtg_scale: f32,
     pub rtg_targets: Vec<f32>,
+    /// The dataset's rewards arrive at the episode's end: RTGs are not decremented.
+    pub delayed_reward: bool,
 }
 
-/// Paper values for the env family of `env_id` (maze2d: η 5/5/4, grad norm 20/9/9 for
-/// umaze/medium/large, 0.01/9 for open; RTG scale 10, targets 300…20).
-pub fn task_hyperparameters(env_id: &str) -> TaskHyperparameters {
-    let (eta, grad_norm) = if env_id.contains("umaze") {
+/// The official code's locomotion RTG targets as fractions of D4RL's expert return
+/// (hopper 3600/1800 of 3234, halfcheetah 12000/9000/6000 of 12135, walker2d 5000/4000/2500
+/// of 4592), applied to this suite's own expert return.
+fn locomotion_target_fractions(body: &str) -> &'static [f32] {
+    match body {
+        "hopper" => &[1.11, 0.56],
+        "halfcheetah" => &[0.99, 0.74, 0.49],
+        _ => &[1.09, 0.87, 0.54],
+    }
+}
+
+/// Paper values for the dataset of `manifest`:
+/// - maze2d: η 5/5/4, grad norm 20/9/9 for umaze/medium/large, 0.01/9 for open; RTG scale
+///   10, targets 300…20.
+/// - locomotion: Table 9's η / grad norm by body and level (random datasets, absent from the
+///   paper, take the medium values); RTG scale 1000, targets scaled to the manifest's expert
+///   reference return.
+pub fn task_hyperparameters(manifest: &Manifest) -> TaskHyperparameters {
+    let dataset = manifest.dataset.as_str();
+    let delayed_reward =
+        manifest.reward_relabel == RewardRelabel::Delayed || manifest.env_id.ends_with("-delayed");
+    if let Some(body) = ["hopper", "halfcheetah", "walker2d"]
+        .into_iter()
+        .find(|b| dataset.starts_with(&format!("{b}-like-")))
+    {
+        let level = if dataset.contains("medium-expert") {
+            "medium-expert"
+        } else if dataset.contains("medium-replay") {
+            "medium-replay"
+        } else {
+            "medium"
+        };
+        let (eta, grad_norm) = match (body, level) {
+            ("halfcheetah", "medium-expert") => (2.5, 15.0),
+            ("halfcheetah", _) => (5.0, 15.0),
+            ("hopper", "medium-replay") => (3.0, 9.0),
+            ("hopper", _) => (1.0, 9.0),
+            _ => (2.0, 5.0),
+        };
+        let expert = manifest.reference_scores.expert as f32;
+        return TaskHyperparameters {
+            eta,
+            grad_norm,
+            rtg_scale: 1000.0,
+            rtg_targets: locomotion_target_fractions(body)
+                .iter()
+                .map(|f| f * expert)
+                .collect(),
+            delayed_reward,
+        };
+    }
+    let (eta, grad_norm) = if dataset.contains("umaze") {
         (5.0, 20.0)
-    } else if env_id.contains("medium") {
+    } else if dataset.contains("medium") {
         (5.0, 9.0)
-    } else if env_id.contains("large") {
+    } else if dataset.contains("large") {
         (4.0, 9.0)
     } else {
         (0.01, 9.0)
@@ -26,5 +78,6 @@ pub fn task_hyperparameters(env_id: &str) -> TaskHyperparameters {
         grad_norm,
         rtg_scale: 10.0,
         rtg_targets: vec![300.0, 200.0, 150.0, 100.0, 50.0, 20.0],
+        delayed_reward,
     }
 }

@@ -26,7 +26,7 @@ pub const DELAYED_SUFFIX: &str = "-delayed";
 /// Why a dataset could not be collected.
 #[derive(Debug, thiserror::Error)]
 pub enum CollectError {
-    #[error("unknown dataset id `{id}`; run `collect --list` for the known ids")]
+    #[error("unknown dataset id `{id}`; known ids: {}", dataset_ids().join(", "))]
     UnknownDataset { id: String },
     #[error(transparent)]
     Env(#[from] EnvError),

@@ -21,8 +21,9 @@ struct Args {
 
 #[derive(Debug, Subcommand)]
 enum What {
-    /// Environment steps per second for every maze, through `Env::step` with random actions
-    /// and resets at the time limit, beside a collision-free point-mass baseline.
+    /// Environment steps per second for every maze and locomotion body, through `Env::step`
+    /// with random actions and resets, beside a collision-free point-mass baseline (mazes) and
+    /// Gymnasium MuJoCo anchors measured on this machine (bodies).
     Envs {
         /// Steps per measurement.
         #[arg(long, default_value_t = 1_000_000)]
@@ -132,6 +133,49 @@ fn bench_envs(steps: usize, repeats: usize) -> Result<()> {
             rate,
             1e6 / rate,
             baseline / rate
+        );
+    }
+    bench_locomotion(steps / 4, repeats)
+}
+
+/// Gymnasium MuJoCo env steps/s measured on this machine (idle, single thread): the anchors
+/// the locomotion bodies are compared with.
+const GYMNASIUM_ANCHORS: [(&str, f64); 3] = [
+    ("hopper-like-v0", 4_200.0),
+    ("halfcheetah-like-v0", 7_300.0),
+    ("walker2d-like-v0", 4_700.0),
+];
+
+fn bench_locomotion(steps: usize, repeats: usize) -> Result<()> {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    for (id, anchor) in GYMNASIUM_ANCHORS {
+        let mut env = qtbench_envs::make_locomotion(id)?;
+        let dim = env.action_space().dim();
+        let actions: Vec<Vec<f32>> = (0..4096)
+            .map(|_| (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect())
+            .collect();
+        env.reset(Some(0));
+        let mut episodes = 0usize;
+        let rate = best_rate(steps, repeats, |n| {
+            for t in 0..n {
+                let step = env.step(&actions[t % actions.len()]).expect("valid action");
+                if step.terminated || step.truncated {
+                    env.reset(None);
+                    episodes += 1;
+                }
+                black_box(&step);
+            }
+        });
+        let physics = env.task().physics;
+        println!(
+            "{:<26} {:>12.0} {:>10.3}   {:.2}x Gymnasium MuJoCo ({anchor:.0}/s); {} rapier step(s) x {} iterations per env step, mean episode {:.0} steps",
+            id,
+            rate,
+            1e6 / rate,
+            rate / anchor,
+            physics.steps_per_control,
+            physics.solver_iterations,
+            (steps * repeats.max(1)) as f64 / episodes.max(1) as f64,
         );
     }
     Ok(())

@@ -161,11 +161,15 @@ fn main() -> Result<()> {
         record(path, &id, &dataset.transitions, args.record_steps)?;
     }
     let m = &dataset.manifest;
+    let segments = if m.goal_segments != m.episodes {
+        format!(" ({} goal segments)", m.goal_segments)
+    } else {
+        String::new()
+    };
     println!(
-        "{id}: {} transitions, {} episodes ({} goal segments), reference random {:.3} expert {:.3}, sha256 {}, {:.1}s -> {}",
+        "{id}: {} transitions, {} episodes{segments}, reference random {:.3} expert {:.3}, sha256 {}, {:.1}s -> {}",
         m.transitions,
         m.episodes,
-        m.goal_segments,
         m.reference_scores.random,
         m.reference_scores.expert,
         m.sha256,

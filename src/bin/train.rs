@@ -106,16 +106,17 @@ struct RunSummary {
     train_seconds: f64,
 }
 
-fn config_from(args: &Args, env_id: &str) -> Result<QtConfig> {
+fn config_from(args: &Args, manifest: &qtbench_datasets::Manifest) -> Result<QtConfig> {
     let mut config = match args.preset {
         Preset::Paper => QtConfig::for_method(args.method),
         Preset::Small => QtConfig::cpu_small(args.method).with_steps(5_000),
     };
-    let task = task_hyperparameters(env_id);
+    let task = task_hyperparameters(manifest);
     config = config
         .with_grad_norm(task.grad_norm)
         .with_rtg_scale(task.rtg_scale)
         .with_rtg_targets(task.rtg_targets)
+        .with_delayed_reward(task.delayed_reward)
         .with_seed(args.seed)
         .with_eta(task.eta);
     if let Some(v) = args.steps {
@@ -186,7 +187,7 @@ fn main() -> Result<()> {
     let dataset = qtbench_datasets::load(&args.dataset)
         .with_context(|| format!("loading dataset {}", args.dataset.display()))?;
     let manifest = dataset.manifest.clone();
-    let config = config_from(&args, &manifest.env_id)?;
+    let config = config_from(&args, &manifest)?;
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("results/train").join(format!(
             "{}-{}-s{}",
