@@ -151,7 +151,7 @@ fn run_until(
             data.timeouts
                 .push(step.truncated || (end && !step.terminated));
             data.goal_switches.push(false);
-            if data.len() % 10_000 == 0 || end {
+            if data.len().is_multiple_of(10_000) || end {
                 progress(data.len());
             }
             if step.terminated || step.truncated || end {
@@ -234,7 +234,7 @@ pub fn collect_locomotion(
             let keep_every = (medium.env_steps as usize).div_ceil(n).max(1);
             let mut index = 0usize;
             let mut keep = |rollout: &Transitions| {
-                if index % keep_every == 0 && data.len() < n {
+                if index.is_multiple_of(keep_every) && data.len() < n {
                     append_truncated(&mut data, rollout, n);
                     progress(data.len());
                 }
