@@ -229,6 +229,9 @@ fn reward_is_forward_progress_plus_bonus_minus_control_cost() {
             };
             let expected =
                 (x_after - x_before) / task.control_period + bonus - task.ctrl_cost_weight * ctrl;
+            let terms = env.last_reward_terms().unwrap();
+            assert_eq!(terms.total(), step.reward);
+            assert_eq!(terms.healthy_bonus, bonus);
             assert!(
                 (step.reward - expected).abs() < 1e-4 * (1.0 + expected.abs()),
                 "{id}: reward {} vs {expected}",

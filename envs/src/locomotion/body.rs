@@ -4,7 +4,7 @@
 
 use rapier3d::prelude::*;
 
-use super::morphology::{forward_kinematics, rigid_velocity, Morphology, PlanarPose};
+use super::morphology::{forward_kinematics, rigid_velocity, Morphology};
 
 /// Links collide with the floor only (MuJoCo's cheetah and walker exclude self-contact through
 /// `conaffinity="0"`; the hopper's links never reach one another within its joint ranges).
@@ -176,39 +176,9 @@ impl PlanarBody {
         &self.morphology
     }
 
-    pub fn settings(&self) -> PhysicsSettings {
-        self.settings
-    }
-
     /// Number of generalised coordinates: root x, z, pitch and one angle per hinge.
     pub fn dof(&self) -> usize {
         3 + self.morphology.num_joints()
-    }
-
-    /// Each link's current pose (pitch and origin in the sagittal plane).
-    pub fn link_poses(&self) -> Vec<PlanarPose> {
-        self.links
-            .iter()
-            .map(|&h| {
-                let body = &self.world.bodies[h];
-                let t = body.translation();
-                PlanarPose {
-                    pitch: pitch_of(body.rotation()),
-                    origin: [t.x, t.z],
-                }
-            })
-            .collect()
-    }
-
-    /// The full 3-D pose of each link, for rendering.
-    pub fn link_poses_3d(&self) -> Vec<(Vector, Rotation)> {
-        self.links
-            .iter()
-            .map(|&h| {
-                let body = &self.world.bodies[h];
-                (body.translation(), *body.rotation())
-            })
-            .collect()
     }
 
     /// `(qpos, qvel)` in MuJoCo's order and signs.
