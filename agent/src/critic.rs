@@ -2,7 +2,6 @@
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::nn::activation::Mish;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 
@@ -21,7 +20,6 @@ pub struct CriticConfig {
 #[derive(Module, Debug)]
 pub struct QNetwork {
     layers: Vec<Linear>,
-    activation: Mish,
 }
 
 impl QNetwork {
@@ -32,11 +30,20 @@ impl QNetwork {
         for (i, layer) in self.layers.iter().enumerate() {
             x = layer.forward(x);
             if i < last {
-                x = self.activation.forward(x);
+                x = mish(x);
             }
         }
         x
     }
+}
+
+/// Mish, x·tanh(softplus(x)), written as x·n/(n + 2) with n = eˣ(eˣ + 2): one exponential
+/// instead of burn's exp, log1p and tanh (the three were 11 % of a training step). Inputs above
+/// 20 are clamped inside the exponential, where the ratio is 1 in f32 anyway.
+pub fn mish(x: Tensor<2>) -> Tensor<2> {
+    let e = x.clone().clamp_max(20.0).exp();
+    let n = e.clone() * (e + 2.0);
+    x * n.clone() / (n + 2.0)
 }
 
 /// Q_φ1 and Q_φ2, trained on the same targets (double Q-learning).
@@ -56,7 +63,6 @@ impl CriticConfig {
                 .windows(2)
                 .map(|w| LinearConfig::new(w[0], w[1]).init(device))
                 .collect(),
-            activation: Mish::new(),
         }
     }
 
@@ -81,5 +87,45 @@ impl TwinCritic {
     pub fn min_q(&self, states: Tensor<2>, actions: Tensor<2>) -> Tensor<2> {
         let (q1, q2) = self.forward(states, actions);
         q1.min_pair(q2)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::TensorData;
+
+    #[test]
+    fn mish_matches_its_definition_and_its_derivative() {
+        let device = Device::default().autodiff();
+        let xs = [-30.0f32, -5.0, -1.0, -0.1, 0.0, 0.3, 2.0, 15.0, 25.0, 80.0];
+        let x = Tensor::<2>::from_data(TensorData::new(xs.to_vec(), [1, xs.len()]), &device)
+            .require_grad();
+        let y = mish(x.clone());
+        let grads = y.clone().sum().backward();
+        let dy = x
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let y = y.into_data().try_to_vec::<f32>().unwrap();
+        for (i, &x) in xs.iter().enumerate() {
+            let x = x as f64;
+            let softplus = x.exp().ln_1p();
+            let expected = x * softplus.tanh();
+            // d/dx x·tanh(sp(x)) = tanh(sp) + x·sech²(sp)·sigmoid(x)
+            let sigmoid = 1.0 / (1.0 + (-x).exp());
+            let expected_grad = softplus.tanh() + x * (1.0 - softplus.tanh().powi(2)) * sigmoid;
+            assert!(
+                (y[i] as f64 - expected).abs() < 1e-5 * (1.0 + expected.abs()),
+                "mish({x})"
+            );
+            assert!(
+                (dy[i] as f64 - expected_grad).abs() < 1e-4,
+                "mish'({x}) = {} vs {expected_grad}",
+                dy[i]
+            );
+        }
     }
 }

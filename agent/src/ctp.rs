@@ -3,16 +3,12 @@
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::nn::activation::ActivationConfig;
-use burn::nn::attention::generate_autoregressive_mask;
-use burn::nn::transformer::{
-    TransformerEncoder, TransformerEncoderConfig, TransformerEncoderInput,
-};
-use burn::nn::{
-    Dropout, DropoutConfig, Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear,
-    LinearConfig,
-};
+use burn::nn::{Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::{Bool, Device, Int, Tensor};
+
+use crate::attention::attention_bias;
+use crate::dropout::DropoutRng;
+use crate::gpt_block::{GptBlock, GptBlockConfig};
 
 /// Shape of the policy network. Defaults are the paper's (QT code) for D4RL.
 #[derive(Config, Debug, PartialEq)]
@@ -30,6 +26,8 @@ pub struct CtpConfig {
     /// Context length K (steps; 3K tokens with returns-to-go).
     #[config(default = 20)]
     pub context: usize,
+    /// Embedding, attention and residual dropout (GPT-2's three pdrops), applied only by
+    /// [`Ctp::forward_with_dropout`].
     #[config(default = 0.1)]
     pub dropout: f64,
     /// Size of the learned timestep embedding table.
@@ -49,39 +47,39 @@ pub struct Ctp {
     embed_state: Linear,
     embed_action: Linear,
     embed_norm: LayerNorm,
-    dropout: Dropout,
-    blocks: TransformerEncoder,
+    blocks: Vec<GptBlock>,
     final_norm: LayerNorm,
     action_head: Linear,
     tokens_per_step: usize,
     hidden: usize,
+    dropout: f64,
 }
 
 impl CtpConfig {
     pub fn init(&self, device: &Device) -> Ctp {
         let h = self.hidden;
+        let block = GptBlockConfig::new(h)
+            .with_heads(self.heads)
+            .with_dropout(self.dropout);
         Ctp {
             embed_timestep: EmbeddingConfig::new(self.max_timestep, h).init(device),
             embed_return: LinearConfig::new(1, h).init(device),
             embed_state: LinearConfig::new(self.state_dim, h).init(device),
             embed_action: LinearConfig::new(self.action_dim, h).init(device),
             embed_norm: LayerNormConfig::new(h).init(device),
-            dropout: DropoutConfig::new(self.dropout).init(),
-            blocks: TransformerEncoderConfig::new(h, 4 * h, self.heads, self.layers)
-                .with_dropout(self.dropout)
-                .with_norm_first(true)
-                .with_activation(ActivationConfig::Relu)
-                .init(device),
+            blocks: (0..self.layers).map(|_| block.init(device)).collect(),
             final_norm: LayerNormConfig::new(h).init(device),
             action_head: LinearConfig::new(h, self.action_dim).init(device),
             tokens_per_step: if self.condition_on_return { 3 } else { 2 },
             hidden: h,
+            dropout: self.dropout,
         }
     }
 }
 
 impl Ctp {
-    /// Actions `[B, K, A]` predicted at every state token.
+    /// Actions `[B, K, A]` predicted at every state token, without dropout (inference, EMA
+    /// targets).
     ///
     /// `returns_to_go [B, K, 1]`, `states [B, K, S]` (normalised), `actions [B, K, A]`,
     /// `timesteps [B, K]`, `padding [B, K]` (true where the step is left padding).
@@ -92,6 +90,19 @@ impl Ctp {
         actions: Tensor<3>,
         timesteps: Tensor<2, Int>,
         padding: Tensor<2, Bool>,
+    ) -> Tensor<3> {
+        self.forward_with_dropout(returns_to_go, states, actions, timesteps, padding, None)
+    }
+
+    /// [`Ctp::forward`] with dropout masks drawn from `rng` when given (training).
+    pub fn forward_with_dropout(
+        &self,
+        returns_to_go: Tensor<3>,
+        states: Tensor<3>,
+        actions: Tensor<3>,
+        timesteps: Tensor<2, Int>,
+        padding: Tensor<2, Bool>,
+        mut rng: Option<&mut DropoutRng>,
     ) -> Tensor<3> {
         let [b, k, _] = states.dims();
         let (h, n) = (self.hidden, self.tokens_per_step);
@@ -106,15 +117,16 @@ impl Ctp {
         };
         // [B, K, n, H] -> [B, nK, H]: R̂_1, s_1, a_1, R̂_2, …
         let x: Tensor<4> = Tensor::stack(tokens, 2);
-        let x = x.reshape([b, n * k, h]);
-        let x = self.dropout.forward(self.embed_norm.forward(x));
+        let mut x = self.embed_norm.forward(x.reshape([b, n * k, h]));
+        if let Some(rng) = rng.as_deref_mut() {
+            x = rng.apply(x, self.dropout);
+        }
         let pad: Tensor<3, Bool> = padding.unsqueeze_dim(2);
-        let pad = pad.expand([b, k, n]).reshape([b, n * k]);
-        let input = TransformerEncoderInput::new(x)
-            .mask_attn(generate_autoregressive_mask(b, n * k, &pad.device()))
-            .mask_pad(pad);
-        let x = self.final_norm.forward(self.blocks.forward(input));
-        let x = x.reshape([b, k, n, h]);
+        let bias = attention_bias(pad.expand([b, k, n]).reshape([b, n * k]));
+        for block in &self.blocks {
+            x = block.forward(x, bias.clone(), rng.as_deref_mut());
+        }
+        let x = self.final_norm.forward(x).reshape([b, k, n, h]);
         // The state token is the second of (R̂, s, a) and the first of (s, a).
         let state_tokens = x.narrow(2, n - 2, 1).reshape([b, k, h]);
         self.action_head.forward(state_tokens).tanh()

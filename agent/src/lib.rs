@@ -4,10 +4,14 @@
 //! The agent knows environments only through [`qtbench_envs::Env`] and data only through
 //! [`qtbench_datasets::Dataset`].
 
+pub mod allocator;
+pub mod attention;
 pub mod checkpoint;
 pub mod critic;
 pub mod ctp;
+pub mod dropout;
 pub mod eval;
+pub mod gpt_block;
 pub mod grad_clip;
 pub mod presets;
 pub mod qt;
@@ -15,6 +19,7 @@ pub mod sampler;
 pub mod soft_update;
 pub mod targets;
 
+pub use allocator::keep_freed_tensor_memory;
 pub use eval::{evaluate, EvalConfig, EvalResult};
 pub use qt::{Method, QtConfig, QtTrainer, Selection, StepMetrics};
 pub use sampler::{SamplerConfig, StateNormalizer, WindowBatch, WindowSampler};

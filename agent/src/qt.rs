@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::critic::{CriticConfig, TwinCritic};
 use crate::ctp::{Ctp, CtpConfig};
+use crate::dropout::DropoutRng;
 use crate::grad_clip::clip_global_norm;
 use crate::sampler::WindowBatch;
 use crate::soft_update::soft_update;
@@ -262,7 +263,7 @@ pub fn normalized_q_loss(qi: Tensor<2>, qj: Tensor<2>, mask: Tensor<2>) -> (Tens
     (-(mean_qi.clone() / scale), mean_qi)
 }
 
-/// burn's device generator (initialisation, dropout) is process-wide: two trainers in one
+/// burn's device generator (initialisation) is process-wide: two trainers in one
 /// process would interleave their draws. Holding this lock from reseeding to the last draw
 /// keeps every run reproducible from its seed.
 static DEVICE_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -337,11 +338,11 @@ impl QtTrainer {
     /// One iteration of Algorithm 1 on `batch`.
     pub fn train_step(&mut self, batch: &WindowBatch) -> StepMetrics {
         let step = self.step;
-        let _rng = device_rng_lock();
         // Dropout and the critic choice are reseeded per step, so a resumed run repeats the
         // uninterrupted one.
-        self.device
-            .seed(self.config.seed ^ (step as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15));
+        let mut dropout = DropoutRng::seed_from_u64(
+            self.config.seed ^ (step as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+        );
         let mut rng = ChaCha8Rng::seed_from_u64(self.config.seed.wrapping_add(step as u64));
         let lr = self.config.learning_rate_at(step);
         let online = BatchTensors::new(batch, &self.device);
@@ -359,7 +360,7 @@ impl QtTrainer {
         }
 
         // Policy learning (Eq. 6).
-        let (bc, q, norm) = self.actor_step(&online, lr, rng.random_bool(0.5));
+        let (bc, q, norm) = self.actor_step(&online, lr, rng.random_bool(0.5), &mut dropout);
         metrics.bc_loss = bc;
         metrics.mean_q = q.0;
         metrics.q_loss = q.1;
@@ -411,10 +412,23 @@ impl QtTrainer {
 
     /// L_DT − α·Q with α = η / mean|Q_j| (detached) and (i, j) a random order of the critics.
     /// Returns (L_DT, (mean Q_i, Q term), grad norm).
-    fn actor_step(&mut self, online: &BatchTensors, lr: f64, swap: bool) -> (f64, (f64, f64), f64) {
+    fn actor_step(
+        &mut self,
+        online: &BatchTensors,
+        lr: f64,
+        swap: bool,
+        dropout: &mut DropoutRng,
+    ) -> (f64, (f64, f64), f64) {
         let [b, k, _] = online.states.dims();
         let (s, a) = (self.state_dim, self.action_dim);
-        let predicted = online.predict_with(&self.policy);
+        let predicted = self.policy.forward_with_dropout(
+            online.returns_to_go.clone(),
+            online.states.clone(),
+            online.actions.clone(),
+            online.timesteps.clone(),
+            online.padding.clone(),
+            Some(dropout),
+        );
         let mask = online.mask.clone();
         let valid = mask.clone().sum().clamp_min(1.0);
         let per_step = (predicted.clone() - online.actions.clone())

@@ -45,6 +45,10 @@ enum What {
         /// Configs to measure.
         #[arg(long, value_delimiter = ',', default_value = "a,b")]
         configs: Vec<String>,
+        /// Leave glibc's allocator thresholds at their defaults (the baseline of
+        /// `keep_freed_tensor_memory`, which `train` applies).
+        #[arg(long)]
+        malloc_defaults: bool,
     },
     /// One measurement of `train` in this process (used by `train`).
     #[command(hide = true)]
@@ -53,6 +57,8 @@ enum What {
         config: String,
         #[arg(long)]
         steps: usize,
+        #[arg(long)]
+        malloc_defaults: bool,
     },
 }
 
@@ -63,8 +69,18 @@ fn main() -> Result<()> {
             steps,
             threads,
             configs,
-        } => bench_train(steps, &threads, &configs),
-        What::TrainOne { config, steps } => train_one(&config, steps),
+            malloc_defaults,
+        } => bench_train(steps, &threads, &configs, malloc_defaults),
+        What::TrainOne {
+            config,
+            steps,
+            malloc_defaults,
+        } => {
+            if !malloc_defaults {
+                qtbench_agent::keep_freed_tensor_memory();
+            }
+            train_one(&config, steps)
+        }
     }
 }
 
@@ -264,16 +280,36 @@ fn train_one(name: &str, steps: usize) -> Result<()> {
     Ok(())
 }
 
-fn bench_train(steps: usize, threads: &[usize], configs: &[String]) -> Result<()> {
+/// The official PyTorch implementation's ms/step on this machine (issue anchors, idle
+/// machine): (config, threads, ms).
+const PYTORCH_ANCHORS: [(&str, usize, f64); 4] = [
+    ("a", 1, 574.0),
+    ("a", 2, 327.0),
+    ("b", 1, 107.0),
+    ("b", 2, 66.0),
+];
+
+fn bench_train(
+    steps: usize,
+    threads: &[usize],
+    configs: &[String],
+    malloc_defaults: bool,
+) -> Result<()> {
     let exe = std::env::current_exe()?;
     println!(
-        "{:<8} {:>7} {:>10} {:>9} {:>10} {:>9}",
+        "{:<8} {:>7} {:>10} {:>9} {:>10} {:>9}   vs PyTorch",
         "config", "threads", "ms/step", "steps/s", "GFLOP/step", "GFLOP/s"
     );
     for name in configs {
         for &n in threads {
+            let mut args = vec!["train-one", "--config", name];
+            let steps = steps.to_string();
+            args.extend(["--steps", &steps]);
+            if malloc_defaults {
+                args.push("--malloc-defaults");
+            }
             let out = std::process::Command::new(&exe)
-                .args(["train-one", "--config", name, "--steps", &steps.to_string()])
+                .args(args)
                 .env("RAYON_NUM_THREADS", n.to_string())
                 .output()?;
             if !out.status.success() {
@@ -282,8 +318,15 @@ fn bench_train(steps: usize, threads: &[usize], configs: &[String]) -> Result<()
             let text = String::from_utf8_lossy(&out.stdout);
             let mut it = text.split_whitespace().map(|v| v.parse::<f64>());
             let (ms, flops) = (it.next().unwrap()?, it.next().unwrap()?);
+            let anchor = PYTORCH_ANCHORS
+                .iter()
+                .find(|(c, t, _)| c == name && *t == n)
+                .map(|&(_, _, anchor)| {
+                    format!("{:.2}x PyTorch speed ({anchor:.0} ms/step)", anchor / ms)
+                })
+                .unwrap_or_default();
             println!(
-                "{:<8} {:>7} {:>10.1} {:>9.2} {:>10.2} {:>9.1}",
+                "{:<8} {:>7} {:>10.1} {:>9.2} {:>10.2} {:>9.1}   {anchor}",
                 name,
                 n,
                 ms,

@@ -1,0 +1,166 @@
+//! Causal multi-head self-attention as GPT-2 builds it: one fused Q/K/V projection, an
+//! additive mask that combines causality and left padding, dropout on the attention weights.
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::softmax;
+use burn::tensor::{Bool, Device, Tensor, TensorData};
+
+use crate::dropout::DropoutRng;
+
+/// Added to the score of a masked (future or padded) key: exp(−10⁴) is 0 in f32, and a row
+/// with every key masked (a padded query) stays finite.
+pub const MASKED_SCORE: f32 = -1.0e4;
+
+#[derive(Config, Debug, PartialEq)]
+pub struct CausalSelfAttentionConfig {
+    /// Token width; must be a multiple of `heads`.
+    pub d_model: usize,
+    #[config(default = 1)]
+    pub heads: usize,
+}
+
+#[derive(Module, Debug)]
+pub struct CausalSelfAttention {
+    qkv: Linear,
+    output: Linear,
+    heads: usize,
+}
+
+impl CausalSelfAttentionConfig {
+    pub fn init(&self, device: &Device) -> CausalSelfAttention {
+        assert!(
+            self.heads > 0 && self.d_model.is_multiple_of(self.heads),
+            "d_model {} is not a multiple of heads {}",
+            self.d_model,
+            self.heads
+        );
+        CausalSelfAttention {
+            qkv: LinearConfig::new(self.d_model, 3 * self.d_model).init(device),
+            output: LinearConfig::new(self.d_model, self.d_model).init(device),
+            heads: self.heads,
+        }
+    }
+}
+
+/// The additive attention mask `[B, 1, N, N]` for token padding `[B, N]` (true = padding):
+/// 0 where query i may see key j (j ≤ i and key j is real), at most [`MASKED_SCORE`] elsewhere.
+pub fn attention_bias(padding: Tensor<2, Bool>) -> Tensor<4> {
+    let [b, n] = padding.dims();
+    let device = padding.device();
+    let causal: Vec<f32> = (0..n * n)
+        .map(|ij| if ij % n > ij / n { MASKED_SCORE } else { 0.0 })
+        .collect();
+    let causal = Tensor::<4>::from_data(TensorData::new(causal, [1, 1, n, n]), &device);
+    let padded_keys = padding
+        .float()
+        .mul_scalar(MASKED_SCORE)
+        .reshape([b, 1, 1, n]);
+    causal + padded_keys
+}
+
+impl CausalSelfAttention {
+    /// `x [B, N, H]` attended under `bias [B, 1, N, N]` (see [`attention_bias`]); dropout on
+    /// the attention weights when `dropout` is given.
+    pub fn forward(
+        &self,
+        x: Tensor<3>,
+        bias: Tensor<4>,
+        dropout: Option<(&mut DropoutRng, f64)>,
+    ) -> Tensor<3> {
+        let [b, n, h] = x.dims();
+        let (heads, dh) = (self.heads, h / self.heads);
+        let qkv = self.qkv.forward(x);
+        let split = |i: usize| {
+            qkv.clone()
+                .narrow(2, i * h, h)
+                .reshape([b, n, heads, dh])
+                .swap_dims(1, 2)
+        };
+        let (q, k, v) = (split(0), split(1), split(2));
+        let scores = q
+            .matmul(k.swap_dims(2, 3))
+            .mul_scalar(1.0 / (dh as f32).sqrt())
+            + bias;
+        let mut weights = softmax(scores, 3);
+        if let Some((rng, prob)) = dropout {
+            weights = rng.apply(weights, prob);
+        }
+        let context = weights.matmul(v).swap_dims(1, 2).reshape([b, n, h]);
+        self.output.forward(context)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bias_masks_future_and_padded_keys() {
+        let device = Device::default();
+        // Batch 0: no padding; batch 1: the first token is padding.
+        let padding =
+            Tensor::<2, Bool>::from_data([[false, false, false], [true, false, false]], &device);
+        let bias = attention_bias(padding)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let visible: Vec<bool> = bias.iter().map(|&v| v == 0.0).collect();
+        #[rustfmt::skip]
+        let expected = [
+            true, false, false,  true, true, false,  true, true, true,
+            false, false, false, false, true, false, false, true, true,
+        ];
+        assert_eq!(visible, expected);
+        assert!(bias.iter().all(|&v| v == 0.0 || v <= MASKED_SCORE));
+    }
+
+    #[test]
+    fn a_token_attends_only_to_itself_and_earlier_real_tokens() {
+        let device = Device::default();
+        let attn = CausalSelfAttentionConfig::new(8)
+            .with_heads(2)
+            .init(&device);
+        let x = Tensor::<3>::random([1, 4, 8], burn::tensor::Distribution::Default, &device);
+        let padding = Tensor::<2, Bool>::from_data([[true, false, false, false]], &device);
+        let base = attn.forward(x.clone(), attention_bias(padding.clone()), None);
+        let base_last = base.clone();
+        // Change the padded token and the last token: outputs 1 and 2 must not move.
+        let noise = Tensor::<3>::random([1, 4, 8], burn::tensor::Distribution::Default, &device);
+        let keep = Tensor::<3>::from_data(
+            TensorData::new(
+                [[0.0f32; 8], [1.0; 8], [1.0; 8], [0.0; 8]].concat(),
+                [1, 4, 8],
+            ),
+            &device,
+        );
+        let perturbed = x.clone() * keep.clone() + noise * (keep.neg() + 1.0);
+        let moved = attn.forward(perturbed, attention_bias(padding), None);
+        let (a, b) = (
+            base.narrow(1, 1, 2)
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap(),
+            moved
+                .clone()
+                .narrow(1, 1, 2)
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap(),
+        );
+        for (u, v) in a.iter().zip(&b) {
+            assert!((u - v).abs() < 1e-5, "{u} vs {v}");
+        }
+        let last = |t: Tensor<3>| t.narrow(1, 3, 1).into_data().try_to_vec::<f32>().unwrap();
+        let shift: f32 = last(base_last.clone())
+            .iter()
+            .zip(last(moved))
+            .map(|(u, v)| (u - v).abs())
+            .sum();
+        assert!(
+            shift > 1e-3,
+            "the perturbed last token did not change its own output"
+        );
+    }
+}

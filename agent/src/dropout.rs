@@ -1,0 +1,93 @@
+//! Inverted dropout with masks drawn from a seeded host generator.
+//!
+//! burn's `Dropout` draws each mask element through the backend's scalar random path, which
+//! was 17 % of a QT training step on the CPU (profile in the agent speed notes). Here one
+//! ChaCha8 stream per training step yields 16 bits per element, compared against an integer
+//! threshold: the masks cost a few milliseconds per step, and a run stays reproducible from
+//! its seed without touching burn's process-wide generator.
+
+use burn::tensor::{Tensor, TensorData};
+use rand::{RngCore, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// The source of dropout masks for one forward pass (or one training step).
+#[derive(Debug, Clone)]
+pub struct DropoutRng {
+    rng: ChaCha8Rng,
+}
+
+impl DropoutRng {
+    pub fn seed_from_u64(seed: u64) -> Self {
+        Self {
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
+    }
+
+    /// `x` with each element zeroed with probability `prob` and the rest scaled by
+    /// 1 / (1 − prob), so that the expectation is unchanged.
+    pub fn apply<const D: usize>(&mut self, x: Tensor<D>, prob: f64) -> Tensor<D> {
+        if prob <= 0.0 {
+            return x;
+        }
+        assert!(
+            prob < 1.0,
+            "dropout probability must be below 1, got {prob}"
+        );
+        let shape = x.shape();
+        let mask = self.keep_mask(shape.num_elements(), prob);
+        let mask = Tensor::<D>::from_data(TensorData::new(mask, shape), &x.device());
+        x * mask
+    }
+
+    /// `n` values, each 0 with probability `prob` and 1 / (1 − prob) otherwise. Each element
+    /// takes 16 random bits, so `prob` is rounded to a multiple of 2⁻¹⁶ (0.1 → 0.100006).
+    pub fn keep_mask(&mut self, n: usize, prob: f64) -> Vec<f32> {
+        let threshold = (prob * 65_536.0).round() as u64;
+        let kept = (1.0 / (1.0 - prob)) as f32;
+        let mut mask = Vec::with_capacity(n);
+        while mask.len() < n {
+            let bits = self.rng.next_u64();
+            for lane in 0..(n - mask.len()).min(4) {
+                let draw = (bits >> (16 * lane)) & 0xffff;
+                mask.push(if draw >= threshold { kept } else { 0.0 });
+            }
+        }
+        mask
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mask_keeps_the_expected_fraction_and_scale() {
+        let mut rng = DropoutRng::seed_from_u64(7);
+        let mask = rng.keep_mask(200_001, 0.1);
+        assert_eq!(mask.len(), 200_001);
+        let kept = mask.iter().filter(|&&m| m > 0.0).count() as f64 / mask.len() as f64;
+        assert!((kept - 0.9).abs() < 0.003, "kept fraction {kept}");
+        assert!(mask
+            .iter()
+            .all(|&m| m == 0.0 || (m - 1.0 / 0.9).abs() < 1e-6));
+        let mean = mask.iter().map(|&m| m as f64).sum::<f64>() / mask.len() as f64;
+        assert!((mean - 1.0).abs() < 0.005, "mean {mean}");
+    }
+
+    #[test]
+    fn masks_repeat_for_a_seed_and_differ_across_seeds() {
+        let a = DropoutRng::seed_from_u64(1).keep_mask(1000, 0.5);
+        let b = DropoutRng::seed_from_u64(1).keep_mask(1000, 0.5);
+        let c = DropoutRng::seed_from_u64(2).keep_mask(1000, 0.5);
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+    }
+
+    #[test]
+    fn zero_probability_is_the_identity() {
+        let device = burn::tensor::Device::default();
+        let x = Tensor::<2>::from_data([[1.0f32, -2.0], [3.0, 4.0]], &device);
+        let y = DropoutRng::seed_from_u64(0).apply(x.clone(), 0.0);
+        assert_eq!(x.into_data(), y.into_data());
+    }
+}
