@@ -1,5 +1,7 @@
-//! Causal multi-head self-attention as GPT-2 builds it: one fused Q/K/V projection, an
-//! additive mask that combines causality and left padding, dropout on the attention weights.
+//! Causal multi-head self-attention as GPT-2 computes it, with an additive mask that combines
+//! causality and left padding and dropout on the attention weights. Q, K and V have their own
+//! projections: a fused 3H projection measured no faster here, because the backward of each
+//! slice of it zero-pads a full 3H gradient.
 
 use burn::config::Config;
 use burn::module::Module;
@@ -23,7 +25,9 @@ pub struct CausalSelfAttentionConfig {
 
 #[derive(Module, Debug)]
 pub struct CausalSelfAttention {
-    qkv: Linear,
+    query: Linear,
+    key: Linear,
+    value: Linear,
     output: Linear,
     heads: usize,
 }
@@ -37,7 +41,9 @@ impl CausalSelfAttentionConfig {
             self.heads
         );
         CausalSelfAttention {
-            qkv: LinearConfig::new(self.d_model, 3 * self.d_model).init(device),
+            query: LinearConfig::new(self.d_model, self.d_model).init(device),
+            key: LinearConfig::new(self.d_model, self.d_model).init(device),
+            value: LinearConfig::new(self.d_model, self.d_model).init(device),
             output: LinearConfig::new(self.d_model, self.d_model).init(device),
             heads: self.heads,
         }
@@ -71,14 +77,17 @@ impl CausalSelfAttention {
     ) -> Tensor<3> {
         let [b, n, h] = x.dims();
         let (heads, dh) = (self.heads, h / self.heads);
-        let qkv = self.qkv.forward(x);
-        let split = |i: usize| {
-            qkv.clone()
-                .narrow(2, i * h, h)
+        let heads_first = |linear: &Linear| {
+            linear
+                .forward(x.clone())
                 .reshape([b, n, heads, dh])
                 .swap_dims(1, 2)
         };
-        let (q, k, v) = (split(0), split(1), split(2));
+        let (q, k, v) = (
+            heads_first(&self.query),
+            heads_first(&self.key),
+            heads_first(&self.value),
+        );
         let scores = q
             .matmul(k.swap_dims(2, 3))
             .mul_scalar(1.0 / (dh as f32).sqrt())

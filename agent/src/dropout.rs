@@ -44,12 +44,12 @@ impl DropoutRng {
     pub fn keep_mask(&mut self, n: usize, prob: f64) -> Vec<f32> {
         let threshold = (prob * 65_536.0).round() as u64;
         let kept = (1.0 / (1.0 - prob)) as f32;
-        let mut mask = Vec::with_capacity(n);
-        while mask.len() < n {
+        let mut mask = vec![0.0f32; n];
+        for chunk in mask.chunks_mut(4) {
             let bits = self.rng.next_u64();
-            for lane in 0..(n - mask.len()).min(4) {
+            for (lane, m) in chunk.iter_mut().enumerate() {
                 let draw = (bits >> (16 * lane)) & 0xffff;
-                mask.push(if draw >= threshold { kept } else { 0.0 });
+                *m = if draw >= threshold { kept } else { 0.0 };
             }
         }
         mask
