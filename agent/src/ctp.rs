@@ -37,6 +37,19 @@ pub struct CtpConfig {
     /// with the same transformer.
     #[config(default = true)]
     pub condition_on_return: bool,
+    /// A linear head on each action token that predicts the next state (the official QT
+    /// code trains one; the paper does not mention it).
+    #[config(default = false)]
+    pub predict_next_state: bool,
+}
+
+/// What a training forward pass produces.
+pub struct CtpOutput {
+    /// `[B, K, A]`, read from the state tokens.
+    pub actions: Tensor<3>,
+    /// `[B, K, S]` from the action tokens (position t predicts s_{t+1}), when the policy has
+    /// a next-state head.
+    pub next_states: Option<Tensor<3>>,
 }
 
 /// The policy π_θ(a_t | R̂_{≤t}, s_{≤t}, a_{<t}).
@@ -50,6 +63,7 @@ pub struct Ctp {
     blocks: Vec<GptBlock>,
     final_norm: LayerNorm,
     action_head: Linear,
+    state_head: Option<Linear>,
     tokens_per_step: usize,
     hidden: usize,
     dropout: f64,
@@ -70,6 +84,9 @@ impl CtpConfig {
             blocks: (0..self.layers).map(|_| block.init(device)).collect(),
             final_norm: LayerNormConfig::new(h).init(device),
             action_head: LinearConfig::new(h, self.action_dim).init(device),
+            state_head: self
+                .predict_next_state
+                .then(|| LinearConfig::new(h, self.state_dim).init(device)),
             tokens_per_step: if self.condition_on_return { 3 } else { 2 },
             hidden: h,
             dropout: self.dropout,
@@ -92,6 +109,7 @@ impl Ctp {
         padding: Tensor<2, Bool>,
     ) -> Tensor<3> {
         self.forward_with_dropout(returns_to_go, states, actions, timesteps, padding, None)
+            .actions
     }
 
     /// [`Ctp::forward`] with dropout masks drawn from `rng` when given (training).
@@ -103,7 +121,7 @@ impl Ctp {
         timesteps: Tensor<2, Int>,
         padding: Tensor<2, Bool>,
         mut rng: Option<&mut DropoutRng>,
-    ) -> Tensor<3> {
+    ) -> CtpOutput {
         let [b, k, _] = states.dims();
         let (h, n) = (self.hidden, self.tokens_per_step);
         let time = self.embed_timestep.forward(timesteps);
@@ -127,8 +145,15 @@ impl Ctp {
             x = block.forward(x, bias.clone(), rng.as_deref_mut());
         }
         let x = self.final_norm.forward(x).reshape([b, k, n, h]);
-        // The state token is the second of (R̂, s, a) and the first of (s, a).
-        let state_tokens = x.narrow(2, n - 2, 1).reshape([b, k, h]);
-        self.action_head.forward(state_tokens).tanh()
+        // The state token is the second of (R̂, s, a) and the first of (s, a); the action
+        // token is the last of both.
+        let token = |i: usize| x.clone().narrow(2, i, 1).reshape([b, k, h]);
+        CtpOutput {
+            actions: self.action_head.forward(token(n - 2)).tanh(),
+            next_states: self
+                .state_head
+                .as_ref()
+                .map(|head| head.forward(token(n - 1))),
+        }
     }
 }

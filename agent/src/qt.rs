@@ -114,6 +114,11 @@ pub struct QtConfig {
     /// initialisation until then, as in the official code).
     #[config(default = 1000)]
     pub ema_start: usize,
+    /// Weight of the next-state prediction loss (MSE from each action token to the next
+    /// state in the window). The official QT code adds it to L_DT with weight 1; the paper
+    /// does not mention it, so it is off by default.
+    #[config(default = 0.0)]
+    pub state_loss_weight: f64,
     /// η: weight of the normalised Q term in the actor loss.
     #[config(default = 1.0)]
     pub eta: f64,
@@ -187,6 +192,7 @@ impl QtConfig {
             .with_dropout(self.dropout)
             .with_max_timestep(self.max_timestep)
             .with_condition_on_return(self.method != Method::Bc)
+            .with_predict_next_state(self.state_loss_weight > 0.0)
     }
 
     pub fn critic_config(&self, state_dim: usize, action_dim: usize) -> CriticConfig {
@@ -208,6 +214,8 @@ pub struct StepMetrics {
     pub step: usize,
     pub actor_loss: f64,
     pub bc_loss: f64,
+    /// Next-state prediction MSE (0 when `state_loss_weight` is 0).
+    pub state_loss: f64,
     pub q_loss: f64,
     pub critic_loss: f64,
     /// Mean Q1 of the policy's actions on the batch.
@@ -261,6 +269,18 @@ pub fn normalized_q_loss(qi: Tensor<2>, qj: Tensor<2>, mask: Tensor<2>) -> (Tens
     let mean_qi = (qi * mask.clone()).sum() / valid.clone();
     let scale = ((qj.abs() * mask).sum() / valid).detach().clamp_min(1e-6);
     (-(mean_qi.clone() / scale), mean_qi)
+}
+
+/// MSE of next-state predictions `[B, K, S]` (position t predicts s_{t+1}) against the
+/// window's own states, over the positions t < K−1 where both t and t+1 are real steps.
+pub fn next_state_loss(predicted: Tensor<3>, states: Tensor<3>, mask: Tensor<2>) -> Tensor<1> {
+    let [b, k, _] = states.dims();
+    let pairs = mask.clone().narrow(1, 0, k - 1) * mask.narrow(1, 1, k - 1);
+    let error = (predicted.narrow(1, 0, k - 1) - states.narrow(1, 1, k - 1))
+        .square()
+        .mean_dim(2)
+        .reshape([b, k - 1]);
+    (error * pairs.clone()).sum() / pairs.sum().clamp_min(1.0)
 }
 
 /// burn's device generator (initialisation) is process-wide: two trainers in one
@@ -360,11 +380,12 @@ impl QtTrainer {
         }
 
         // Policy learning (Eq. 6).
-        let (bc, q, norm) = self.actor_step(&online, lr, rng.random_bool(0.5), &mut dropout);
+        let (bc, state, q, norm) = self.actor_step(&online, lr, rng.random_bool(0.5), &mut dropout);
         metrics.bc_loss = bc;
+        metrics.state_loss = state;
         metrics.mean_q = q.0;
         metrics.q_loss = q.1;
-        metrics.actor_loss = bc + self.config.eta * q.1;
+        metrics.actor_loss = bc + self.config.state_loss_weight * state + self.config.eta * q.1;
         metrics.actor_grad_norm = norm;
 
         self.update_targets();
@@ -410,18 +431,18 @@ impl QtTrainer {
         (loss_value, norm)
     }
 
-    /// L_DT − α·Q with α = η / mean|Q_j| (detached) and (i, j) a random order of the critics.
-    /// Returns (L_DT, (mean Q_i, Q term), grad norm).
+    /// L_DT (+ λ·L_state) − α·Q with α = η / mean|Q_j| (detached) and (i, j) a random order
+    /// of the critics. Returns (L_DT, L_state, (mean Q_i, Q term), grad norm).
     fn actor_step(
         &mut self,
         online: &BatchTensors,
         lr: f64,
         swap: bool,
         dropout: &mut DropoutRng,
-    ) -> (f64, (f64, f64), f64) {
+    ) -> (f64, f64, (f64, f64), f64) {
         let [b, k, _] = online.states.dims();
         let (s, a) = (self.state_dim, self.action_dim);
-        let predicted = self.policy.forward_with_dropout(
+        let output = self.policy.forward_with_dropout(
             online.returns_to_go.clone(),
             online.states.clone(),
             online.actions.clone(),
@@ -429,6 +450,7 @@ impl QtTrainer {
             online.padding.clone(),
             Some(dropout),
         );
+        let predicted = output.actions;
         let mask = online.mask.clone();
         let valid = mask.clone().sum().clamp_min(1.0);
         let per_step = (predicted.clone() - online.actions.clone())
@@ -437,6 +459,14 @@ impl QtTrainer {
             .reshape([b, k]);
         let bc = (per_step * mask.clone()).sum() / valid.clone();
         let bc_value = bc.clone().into_scalar::<f32>() as f64;
+        let (bc, state_value) = match output.next_states {
+            Some(next) => {
+                let state = next_state_loss(next, online.states.clone(), mask.clone());
+                let value = state.clone().into_scalar::<f32>() as f64;
+                (bc + state.mul_scalar(self.config.state_loss_weight), value)
+            }
+            None => (bc, 0.0),
+        };
 
         let (loss, q_values) = if self.config.train_with_q && self.config.eta > 0.0 {
             let (q1, q2) = self.critic.forward(
@@ -456,7 +486,7 @@ impl QtTrainer {
         let mut grads = GradientsParams::from_grads(loss.backward(), &self.policy);
         let norm = clip_global_norm(&self.policy, &mut grads, self.config.grad_norm);
         self.policy = self.actor_optim.step(lr, self.policy.clone(), grads);
-        (bc_value, q_values, norm)
+        (bc_value, state_value, q_values, norm)
     }
 
     /// EMA of the policy every `ema_every` steps from `ema_start`; Polyak for the critics.

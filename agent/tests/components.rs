@@ -7,7 +7,7 @@ use burn::optim::GradientsParams;
 use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 use qtbench_agent::ctp::CtpConfig;
 use qtbench_agent::grad_clip::{clip_global_norm, global_grad_norm};
-use qtbench_agent::qt::normalized_q_loss;
+use qtbench_agent::qt::{next_state_loss, normalized_q_loss};
 use qtbench_agent::soft_update::soft_update;
 use qtbench_agent::targets::{bellman_targets, TargetKind};
 
@@ -373,4 +373,23 @@ fn global_norm_clipping_matches_the_formula() {
     // Below the threshold nothing changes.
     let norm = clip_global_norm(&layer, &mut grads, 1e9);
     assert!((global_grad_norm(&layer, &grads) - norm).abs() < 1e-9);
+}
+
+#[test]
+fn next_state_loss_pairs_each_action_token_with_the_following_real_state() {
+    let device = Device::default();
+    // Two windows of K = 3, S = 2; the second is left-padded by one step.
+    let t3 = |v: Vec<f32>| Tensor::<3>::from_data(TensorData::new(v, [2, 3, 2]), &device);
+    let states = t3(vec![
+        0.0, 0.0, 1.0, 1.0, 2.0, 2.0, 9.0, 9.0, 1.0, 0.0, 3.0, 0.0,
+    ]);
+    let predicted = t3(vec![
+        1.0, 3.0, 2.0, 2.0, 7.0, 7.0, 5.0, 5.0, 1.0, 2.0, 0.0, 0.0,
+    ]);
+    let mask = t2(&[&[1.0, 1.0, 1.0], &[0.0, 1.0, 1.0]], &device);
+    // Pairs (t → t+1) with both real: window 0: 0→1, 1→2; window 1: 1→2 only.
+    // Squared errors per dimension, averaged over S = 2:
+    //   (1−1)² + (3−1)² = 4 → 2;  (2−2)² + (2−2)² = 0 → 0;  (1−3)² + (2−0)² = 8 → 4.
+    let loss = next_state_loss(predicted, states, mask).into_scalar::<f32>();
+    assert!((loss - 2.0).abs() < 1e-6, "{loss}");
 }

@@ -108,6 +108,28 @@ fn dt_and_bc_train_without_a_critic() {
     }
 }
 
+#[test]
+fn the_optional_next_state_loss_is_trained_and_off_by_default() {
+    let device = Device::flex();
+    let data = batches(200);
+    let mut off = QtTrainer::new(tiny(Method::Dt, 200), 3, 2, &device);
+    assert_eq!(off.train_step(&data[0]).state_loss, 0.0);
+    let config = tiny(Method::Dt, 200).with_state_loss_weight(1.0);
+    let mut trainer = QtTrainer::new(config, 3, 2, &device);
+    let losses: Vec<f64> = data
+        .iter()
+        .map(|b| trainer.train_step(b).state_loss)
+        .collect();
+    let (head, tail) = (
+        losses[..10].iter().sum::<f64>() / 10.0,
+        losses[190..].iter().sum::<f64>() / 10.0,
+    );
+    assert!(
+        head > 0.0 && tail < 0.5 * head,
+        "next-state loss {head} -> {tail}"
+    );
+}
+
 fn act_of(trainer: &QtTrainer, probe: &WindowBatch, device: &Device) -> Vec<f32> {
     let (policy, _) = trainer.inference_models();
     qtbench_agent::qt::BatchTensors::new(probe, device)

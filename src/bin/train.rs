@@ -62,6 +62,10 @@ struct Args {
     context: Option<usize>,
     #[arg(long, value_enum, default_value = "n-step")]
     target: Target,
+    /// Weight of the next-state prediction loss from the action tokens (the official QT code
+    /// uses 1; the paper does not mention it).
+    #[arg(long, default_value_t = 0.0)]
+    state_loss_weight: f64,
     /// Train without the critic's Q term (components ablation).
     #[arg(long)]
     no_train_q: bool,
@@ -128,6 +132,13 @@ fn config_from(args: &Args, manifest: &qtbench_datasets::Manifest) -> Result<QtC
         }
         config = config.with_eta(v);
     }
+    if !(args.state_loss_weight.is_finite() && args.state_loss_weight >= 0.0) {
+        bail!(
+            "--state-loss-weight must be a finite non-negative number, got {}",
+            args.state_loss_weight
+        );
+    }
+    config = config.with_state_loss_weight(args.state_loss_weight);
     if let Some(v) = args.grad_norm {
         config = config.with_grad_norm(v);
     }
@@ -309,6 +320,9 @@ fn main() -> Result<()> {
                 rec.log("train/bc_loss", &rerun::Scalars::single(m.bc_loss))?;
                 rec.log("train/critic_loss", &rerun::Scalars::single(m.critic_loss))?;
                 rec.log("train/mean_q", &rerun::Scalars::single(m.mean_q))?;
+                if config.state_loss_weight > 0.0 {
+                    rec.log("train/state_loss", &rerun::Scalars::single(m.state_loss))?;
+                }
             }
         }
         if done % eval_every == 0 || done == config.steps {
