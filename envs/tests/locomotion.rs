@@ -122,7 +122,7 @@ fn a_body_at_rest_on_the_ground_stays_at_rest() {
                 "{id}: coordinate {i} moved"
             );
         }
-        // Measured: drift 0.1 / 6 / 8 mm (hopper / cheetah / walker), resting contacts within
+        // Measured: drift 0.1 / 5 / 8 mm (hopper / cheetah / walker), resting contacts within
         // rapier's allowed linear error (≤ 0.6 mm).
         assert!(lowest > -0.005, "{id}: sank {lowest} m into the floor");
     }

@@ -184,13 +184,14 @@ fn bench_locomotion(steps: usize, repeats: usize) -> Result<()> {
         });
         let physics = env.task().physics;
         println!(
-            "{:<26} {:>12.0} {:>10.3}   {:.2}x Gymnasium MuJoCo ({anchor:.0}/s); {} rapier step(s) x {} iterations per env step, mean episode {:.0} steps",
+            "{:<26} {:>12.0} {:>10.3}   {:.2}x Gymnasium MuJoCo ({anchor:.0}/s); {} rapier step(s) x {} substeps x {} PGS passes per env step, mean episode {:.0} steps",
             id,
             rate,
             1e6 / rate,
             rate / anchor,
             physics.steps_per_control,
             physics.solver_iterations,
+            physics.pgs_iterations,
             (steps * repeats.max(1)) as f64 / episodes.max(1) as f64,
         );
     }

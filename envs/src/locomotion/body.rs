@@ -21,6 +21,9 @@ pub struct PhysicsSettings {
     /// How far ahead (m) contacts are predicted; must cover a foot's travel in one step, or a
     /// foot reaching the floor mid-step sinks in before the contact exists.
     pub prediction_distance: f32,
+    /// Gauss–Seidel passes within each substep (rapier's `num_internal_pgs_iterations`):
+    /// cheaper than more substeps for holding a many-contact body still.
+    pub pgs_iterations: usize,
 }
 
 impl Default for PhysicsSettings {
@@ -29,6 +32,7 @@ impl Default for PhysicsSettings {
             steps_per_control: 1,
             solver_iterations: 4,
             prediction_distance: 0.002,
+            pgs_iterations: 1,
         }
     }
 }
@@ -69,6 +73,7 @@ impl PlanarBody {
         world.integration_parameters.dt = control_period / settings.steps_per_control as f32;
         world.integration_parameters.num_solver_iterations = settings.solver_iterations;
         world.integration_parameters.normalized_prediction_distance = settings.prediction_distance;
+        world.integration_parameters.num_internal_pgs_iterations = settings.pgs_iterations;
         let floor = ColliderBuilder::halfspace(rapier3d::na::Unit::new_unchecked(Vector::Z))
             .friction(morphology.floor_friction)
             .friction_combine_rule(CoefficientCombineRule::Max)

@@ -153,8 +153,9 @@ pub fn task() -> LocomotionTask {
         velocity_clip: None,
         physics: PhysicsSettings {
             steps_per_control: 1,
-            solver_iterations: 8,
+            solver_iterations: 4,
             prediction_distance: 0.3,
+            pgs_iterations: 3,
         },
         reset_noise: ResetNoise::UniformPositionNormalVelocity(0.1),
     }

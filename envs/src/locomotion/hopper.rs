@@ -75,6 +75,7 @@ pub fn task() -> LocomotionTask {
             steps_per_control: 1,
             solver_iterations: 4,
             prediction_distance: 0.05,
+            pgs_iterations: 1,
         },
         reset_noise: super::task::ResetNoise::Uniform(5e-3),
     }

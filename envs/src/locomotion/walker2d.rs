@@ -83,6 +83,7 @@ pub fn task() -> LocomotionTask {
             steps_per_control: 1,
             solver_iterations: 4,
             prediction_distance: 0.05,
+            pgs_iterations: 1,
         },
         reset_noise: ResetNoise::Uniform(5e-3),
     }
