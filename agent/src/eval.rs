@@ -74,7 +74,6 @@ pub fn evaluate(
     } else {
         1
     };
-    let rows = e_count * m;
     let k = config.context;
     let mut envs = (0..e_count)
         .map(|_| make(&config.env_id))
@@ -87,7 +86,7 @@ pub fn evaluate(
     // Per-episode histories (normalised states, executed actions), per-row RTGs.
     let mut states: Vec<Vec<f32>> = vec![Vec::new(); e_count];
     let mut actions: Vec<Vec<f32>> = vec![Vec::new(); e_count];
-    let mut rtg: Vec<Vec<f32>> = vec![Vec::new(); rows];
+    let mut rtg: Vec<Vec<f32>> = vec![Vec::new(); e_count * m];
     let mut raw_obs: Vec<Vec<f32>> = Vec::with_capacity(e_count);
     for (e, env) in envs.iter_mut().enumerate() {
         let obs = env.reset(Some(config.seed + e as u64));
@@ -107,6 +106,9 @@ pub fn evaluate(
         if !active.iter().any(|&x| x) {
             break;
         }
+        // Only running episodes take rows: finished ones (early terminations) cost nothing.
+        let running: Vec<usize> = (0..e_count).filter(|&e| active[e]).collect();
+        let rows = running.len() * m;
         // Window of the last min(t+1, K) steps, left-padded; the current action is zero.
         let len = (t + 1).min(k);
         let pad = k - len;
@@ -116,9 +118,9 @@ pub fn evaluate(
         let mut w_rtg = vec![0.0f32; rows * k];
         let mut w_time = vec![0i64; rows * k];
         let mut w_pad = vec![true; rows * k];
-        for e in 0..e_count {
+        for (r, &e) in running.iter().enumerate() {
             for c in 0..m {
-                let row = e * m + c;
+                let row = r * m + c;
                 for j in 0..len {
                     let step = first + j;
                     let pos = row * k + pad + j;
@@ -128,7 +130,7 @@ pub fn evaluate(
                         w_actions[pos * a..(pos + 1) * a]
                             .copy_from_slice(&actions[e][step * a..(step + 1) * a]);
                     }
-                    w_rtg[pos] = rtg[row][step];
+                    w_rtg[pos] = rtg[e * m + c][step];
                     w_time[pos] = step.min(config.max_timestep - 1) as i64;
                     w_pad[pos] = false;
                 }
@@ -147,12 +149,13 @@ pub fn evaluate(
             .into_data()
             .try_to_vec::<f32>()
             .expect("f32 actions");
+        // The chosen candidate of each running episode.
         let chosen: Vec<usize> = match critic {
             Some(critic) if m > 1 => {
                 let mut current = Vec::with_capacity(rows * s);
-                for history in &states {
+                for &e in &running {
                     for _ in 0..m {
-                        current.extend_from_slice(&history[t * s..(t + 1) * s]);
+                        current.extend_from_slice(&states[e][t * s..(t + 1) * s]);
                     }
                 }
                 let q = critic
@@ -163,17 +166,24 @@ pub fn evaluate(
                     .into_data()
                     .try_to_vec::<f32>()
                     .expect("f32 values");
-                (0..e_count)
-                    .map(|e| select(&q[e * m..(e + 1) * m], config.selection, &mut rng))
+                (0..running.len())
+                    .map(|r| select(&q[r * m..(r + 1) * m], config.selection, &mut rng))
                     .collect()
             }
-            _ => vec![0; e_count],
+            _ => vec![0; running.len()],
         };
 
         let mut executed = Vec::with_capacity(e_count);
+        let mut next_running = 0;
         for e in 0..e_count {
-            let row = e * m + chosen[e];
-            let action = proposals[row * a..(row + 1) * a].to_vec();
+            // A finished episode repeats its last action in its (never read) history.
+            let action = if active[e] {
+                let row = next_running * m + chosen[next_running];
+                next_running += 1;
+                proposals[row * a..(row + 1) * a].to_vec()
+            } else {
+                actions[e][(t - 1) * a..t * a].to_vec()
+            };
             if active[e] {
                 let step = envs[e].step(&action)?;
                 returns[e] += step.reward as f64;

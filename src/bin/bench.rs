@@ -5,7 +5,10 @@ use std::time::Instant;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-use qtbench_agent::{Method, QtConfig, QtTrainer, SamplerConfig, WindowSampler};
+use qtbench_agent::{
+    evaluate, EvalConfig, Method, QtConfig, QtTrainer, SamplerConfig, Selection, StateNormalizer,
+    WindowSampler,
+};
 use qtbench_envs::maze2d::{implicit_damped_velocity, ACTUATOR_GEAR, DT, LAYOUT_NAMES, MAX_SPEED};
 use qtbench_envs::{make_maze2d, Env};
 use rand::{Rng, SeedableRng};
@@ -50,6 +53,14 @@ enum What {
         #[arg(long)]
         malloc_defaults: bool,
     },
+    /// Cost of one evaluation (all episodes × all candidate RTGs stepped together, one batched
+    /// policy and critic pass per env step) beside the same episodes evaluated one at a time,
+    /// with the small preset's network (untrained) on maze2d-umaze.
+    Eval {
+        /// Episodes per evaluation.
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+    },
     /// One measurement of `train` in this process (used by `train`).
     #[command(hide = true)]
     TrainOne {
@@ -71,6 +82,7 @@ fn main() -> Result<()> {
             configs,
             malloc_defaults,
         } => bench_train(steps, &threads, &configs, malloc_defaults),
+        What::Eval { episodes } => bench_eval(episodes),
         What::TrainOne {
             config,
             steps,
@@ -336,6 +348,78 @@ fn bench_train(
                 flops / 1e9 / (ms / 1e3)
             );
         }
+    }
+    Ok(())
+}
+
+fn bench_eval(episodes: usize) -> Result<()> {
+    qtbench_agent::keep_freed_tensor_memory();
+    let device = burn::tensor::Device::flex();
+    let config = QtConfig::cpu_small(Method::Qt);
+    let env_id = "maze2d-umaze-v1";
+    let env = qtbench_envs::make(env_id)?;
+    let (s, a) = (env.observation_dim(), env.action_space().dim());
+    let policy = config.policy_config(s, a).init(&device);
+    let critic = config.critic_config(s, a).init(&device);
+    let normalizer = StateNormalizer {
+        mean: vec![0.0; s],
+        std: vec![1.0; s],
+    };
+    let reference = qtbench_datasets::ReferenceScores {
+        random: 0.0,
+        expert: 1.0,
+        episodes: 1,
+        seed: 0,
+    };
+    println!(
+        "{env_id}, {episodes} episodes to the step limit, small preset (untrained)\n{:<28} {:>10} {:>12} {:>14} {:>9}",
+        "method", "env steps", "batched ms", "one-by-one ms", "speed-up"
+    );
+    // QT: every candidate RTG is a row and the critic picks; DT: one row per episode.
+    for (label, with_critic) in [
+        ("QT (6 candidates, critic)", true),
+        ("DT (1 candidate)", false),
+    ] {
+        let eval = |episodes: usize, seed: u64| {
+            let c = EvalConfig {
+                env_id: env_id.to_string(),
+                episodes,
+                seed,
+                context: config.context,
+                max_timestep: config.max_timestep,
+                rtg_targets: config.rtg_targets.clone(),
+                rtg_scale: config.rtg_scale,
+                selection: Selection::Argmax,
+                delayed_reward: false,
+            };
+            let critic = with_critic.then_some(&critic);
+            evaluate(
+                &policy,
+                critic,
+                &normalizer,
+                &reference,
+                &c,
+                &device,
+                |_, _| {},
+            )
+        };
+        let start = Instant::now();
+        let together = eval(episodes, 0)?;
+        let batched = start.elapsed().as_secs_f64() * 1e3;
+        let start = Instant::now();
+        for e in 0..episodes {
+            black_box(eval(1, e as u64)?);
+        }
+        let alone = start.elapsed().as_secs_f64() * 1e3;
+        let steps: usize = together.episode_lengths.iter().sum();
+        println!(
+            "{:<28} {:>10} {:>12.1} {:>14.1} {:>8.2}x",
+            label,
+            steps,
+            batched,
+            alone,
+            alone / batched
+        );
     }
     Ok(())
 }
