@@ -122,7 +122,7 @@ fn a_body_at_rest_on_the_ground_stays_at_rest() {
                 "{id}: coordinate {i} moved"
             );
         }
-        // Measured: drift 0.1 / 5 / 8 mm (hopper / cheetah / walker), resting contacts within
+        // Measured: drift 0.1 / 0.0 / 8 mm (hopper / cheetah / walker), resting contacts within
         // rapier's allowed linear error (≤ 0.6 mm).
         assert!(lowest > -0.005, "{id}: sank {lowest} m into the floor");
     }
@@ -167,9 +167,10 @@ fn random_actions_keep_bodies_finite_above_ground_and_within_limits() {
                 episodes += 1;
             }
         }
-        // Measured with these seeds (hopper / cheetah / walker): floor penetration 0.7 / 24 /
-        // 3 mm (the cheetah flipping onto its head), joint-limit overshoot 0.06 / 0.06 / 0.16
-        // rad (rapier enforces a limit only once it is violated; MuJoCo's limits are soft too).
+        // Measured with these seeds (hopper / cheetah / walker): floor penetration 0.7 / 25 /
+        // 2 mm (the cheetah flipping onto its head), joint-limit overshoot 0.07 / 0.10 / 0.17
+        // rad (rapier enforces a limit only once it is violated; MuJoCo's limits are soft too),
+        // off-plane 0.0 / 6.4 / 0.0 mm.
         assert!(lowest > -0.035, "{id}: {lowest} m below the floor");
         assert!(
             overshoot < 0.2,

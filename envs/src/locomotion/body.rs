@@ -24,6 +24,10 @@ pub struct PhysicsSettings {
     /// Gauss–Seidel passes within each substep (rapier's `num_internal_pgs_iterations`):
     /// cheaper than more substeps for holding a many-contact body still.
     pub pgs_iterations: usize,
+    /// Unbiased relaxation passes after each substep's solve (rapier's
+    /// `num_internal_stabilization_iterations`, default 1). 0 skips them: cheaper, and the
+    /// cheetah then rests without creeping, but the lighter hopper loses stability.
+    pub stabilization_iterations: usize,
 }
 
 impl Default for PhysicsSettings {
@@ -33,6 +37,7 @@ impl Default for PhysicsSettings {
             solver_iterations: 4,
             prediction_distance: 0.002,
             pgs_iterations: 1,
+            stabilization_iterations: 1,
         }
     }
 }
@@ -74,6 +79,9 @@ impl PlanarBody {
         world.integration_parameters.num_solver_iterations = settings.solver_iterations;
         world.integration_parameters.normalized_prediction_distance = settings.prediction_distance;
         world.integration_parameters.num_internal_pgs_iterations = settings.pgs_iterations;
+        world
+            .integration_parameters
+            .num_internal_stabilization_iterations = settings.stabilization_iterations;
         let floor = ColliderBuilder::halfspace(rapier3d::na::Unit::new_unchecked(Vector::Z))
             .friction(morphology.floor_friction)
             .friction_combine_rule(CoefficientCombineRule::Max)

@@ -155,7 +155,8 @@ pub fn task() -> LocomotionTask {
             steps_per_control: 1,
             solver_iterations: 4,
             prediction_distance: 0.3,
-            pgs_iterations: 3,
+            pgs_iterations: 2,
+            stabilization_iterations: 0,
         },
         reset_noise: ResetNoise::UniformPositionNormalVelocity(0.1),
     }

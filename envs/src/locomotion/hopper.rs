@@ -76,6 +76,7 @@ pub fn task() -> LocomotionTask {
             solver_iterations: 4,
             prediction_distance: 0.05,
             pgs_iterations: 1,
+            stabilization_iterations: 1,
         },
         reset_noise: super::task::ResetNoise::Uniform(5e-3),
     }
