@@ -9,7 +9,7 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::softmax;
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 
-use crate::dropout::DropoutRng;
+use crate::dropout::{maybe_dropout, DropoutRng};
 
 /// Added to the score of a masked (future or padded) key: exp(−10⁴) is 0 in f32, and a row
 /// with every key masked (a padded query) stays finite.
@@ -67,13 +67,14 @@ pub fn attention_bias(padding: Tensor<2, Bool>) -> Tensor<4> {
 }
 
 impl CausalSelfAttention {
-    /// `x [B, N, H]` attended under `bias [B, 1, N, N]` (see [`attention_bias`]); dropout on
-    /// the attention weights when `dropout` is given.
+    /// `x [B, N, H]` attended under `bias [B, 1, N, N]` (see [`attention_bias`]); dropout with
+    /// probability `prob` on the attention weights when `rng` is given.
     pub fn forward(
         &self,
         x: Tensor<3>,
         bias: Tensor<4>,
-        dropout: Option<(&mut DropoutRng, f64)>,
+        rng: Option<&mut DropoutRng>,
+        prob: f64,
     ) -> Tensor<3> {
         let [b, n, h] = x.dims();
         let (heads, dh) = (self.heads, h / self.heads);
@@ -92,10 +93,8 @@ impl CausalSelfAttention {
             .matmul(k.swap_dims(2, 3))
             .mul_scalar(1.0 / (dh as f32).sqrt())
             + bias;
-        let mut weights = softmax(scores, 3);
-        if let Some((rng, prob)) = dropout {
-            weights = rng.apply(weights, prob);
-        }
+        let weights = softmax(scores, 3);
+        let weights = maybe_dropout(weights, rng, prob);
         let context = weights.matmul(v).swap_dims(1, 2).reshape([b, n, h]);
         self.output.forward(context)
     }
@@ -133,7 +132,7 @@ mod tests {
             .init(&device);
         let x = Tensor::<3>::random([1, 4, 8], burn::tensor::Distribution::Default, &device);
         let padding = Tensor::<2, Bool>::from_data([[true, false, false, false]], &device);
-        let base = attn.forward(x.clone(), attention_bias(padding.clone()), None);
+        let base = attn.forward(x.clone(), attention_bias(padding.clone()), None, 0.0);
         let base_last = base.clone();
         // Change the padded token and the last token: outputs 1 and 2 must not move.
         let noise = Tensor::<3>::random([1, 4, 8], burn::tensor::Distribution::Default, &device);
@@ -145,7 +144,7 @@ mod tests {
             &device,
         );
         let perturbed = x.clone() * keep.clone() + noise * (keep.neg() + 1.0);
-        let moved = attn.forward(perturbed, attention_bias(padding), None);
+        let moved = attn.forward(perturbed, attention_bias(padding), None, 0.0);
         let (a, b) = (
             base.narrow(1, 1, 2)
                 .into_data()

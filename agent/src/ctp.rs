@@ -7,7 +7,7 @@ use burn::nn::{Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear, L
 use burn::tensor::{Bool, Device, Int, Tensor};
 
 use crate::attention::attention_bias;
-use crate::dropout::DropoutRng;
+use crate::dropout::{maybe_dropout, DropoutRng};
 use crate::gpt_block::{GptBlock, GptBlockConfig};
 
 /// Shape of the policy network. Defaults are the paper's (QT code) for D4RL.
@@ -135,10 +135,11 @@ impl Ctp {
         };
         // [B, K, n, H] -> [B, nK, H]: R̂_1, s_1, a_1, R̂_2, …
         let x: Tensor<4> = Tensor::stack(tokens, 2);
-        let mut x = self.embed_norm.forward(x.reshape([b, n * k, h]));
-        if let Some(rng) = rng.as_deref_mut() {
-            x = rng.apply(x, self.dropout);
-        }
+        let mut x = maybe_dropout(
+            self.embed_norm.forward(x.reshape([b, n * k, h])),
+            rng.as_deref_mut(),
+            self.dropout,
+        );
         let pad: Tensor<3, Bool> = padding.unsqueeze_dim(2);
         let bias = attention_bias(pad.expand([b, k, n]).reshape([b, n * k]));
         for block in &self.blocks {

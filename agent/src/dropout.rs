@@ -56,6 +56,18 @@ impl DropoutRng {
     }
 }
 
+/// [`DropoutRng::apply`] when a generator is given (training), the identity otherwise.
+pub fn maybe_dropout<const D: usize>(
+    x: Tensor<D>,
+    rng: Option<&mut DropoutRng>,
+    prob: f64,
+) -> Tensor<D> {
+    match rng {
+        Some(rng) => rng.apply(x, prob),
+        None => x,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

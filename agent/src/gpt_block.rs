@@ -8,7 +8,7 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 use crate::attention::{CausalSelfAttention, CausalSelfAttentionConfig};
-use crate::dropout::DropoutRng;
+use crate::dropout::{maybe_dropout, DropoutRng};
 
 #[derive(Config, Debug, PartialEq)]
 pub struct GptBlockConfig {
@@ -59,19 +59,13 @@ impl GptBlock {
         let attended = self.attn.forward(
             self.attn_norm.forward(x.clone()),
             bias,
-            rng.as_deref_mut().map(|r| (r, p)),
+            rng.as_deref_mut(),
+            p,
         );
-        let x = x + drop(attended, rng.as_deref_mut(), p);
+        let x = x + maybe_dropout(attended, rng.as_deref_mut(), p);
         let hidden = self.mlp_in.forward(self.mlp_norm.forward(x.clone()));
         let hidden = relu(hidden);
         let x2 = self.mlp_out.forward(hidden);
-        x + drop(x2, rng, p)
-    }
-}
-
-fn drop(x: Tensor<3>, rng: Option<&mut DropoutRng>, prob: f64) -> Tensor<3> {
-    match rng {
-        Some(rng) => rng.apply(x, prob),
-        None => x,
+        x + maybe_dropout(x2, rng, p)
     }
 }

@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::critic::{CriticConfig, TwinCritic};
-use crate::ctp::{Ctp, CtpConfig};
+use crate::ctp::{Ctp, CtpConfig, CtpOutput};
 use crate::dropout::DropoutRng;
 use crate::grad_clip::clip_global_norm;
 use crate::sampler::WindowBatch;
@@ -297,12 +297,18 @@ fn device_rng_lock() -> std::sync::MutexGuard<'static, ()> {
 impl BatchTensors {
     /// The actions `policy` predicts at every position of these windows.
     pub fn predict_with(&self, policy: &Ctp) -> Tensor<3> {
-        policy.forward(
+        self.forward_with(policy, None).actions
+    }
+
+    /// `policy` on these windows, with dropout when `rng` is given (training).
+    pub fn forward_with(&self, policy: &Ctp, rng: Option<&mut DropoutRng>) -> CtpOutput {
+        policy.forward_with_dropout(
             self.returns_to_go.clone(),
             self.states.clone(),
             self.actions.clone(),
             self.timesteps.clone(),
             self.padding.clone(),
+            rng,
         )
     }
 }
@@ -442,14 +448,7 @@ impl QtTrainer {
     ) -> (f64, f64, (f64, f64), f64) {
         let [b, k, _] = online.states.dims();
         let (s, a) = (self.state_dim, self.action_dim);
-        let output = self.policy.forward_with_dropout(
-            online.returns_to_go.clone(),
-            online.states.clone(),
-            online.actions.clone(),
-            online.timesteps.clone(),
-            online.padding.clone(),
-            Some(dropout),
-        );
+        let output = online.forward_with(&self.policy, Some(dropout));
         let predicted = output.actions;
         let mask = online.mask.clone();
         let valid = mask.clone().sum().clamp_min(1.0);
