@@ -34,6 +34,10 @@ enum What {
         /// Measurements per environment; the best is reported.
         #[arg(long, default_value_t = 3)]
         repeats: usize,
+        /// Measure only the environments whose id contains this text (e.g. `cheetah`, to
+        /// profile one body).
+        #[arg(long)]
+        only: Option<String>,
     },
     /// Milliseconds per full QT training step (EMA-policy forward, critic update, actor update,
     /// target updates) for configs A (d 128, 3 layers, K 20) and B (d 64, 2 layers, K 10),
@@ -75,7 +79,11 @@ enum What {
 
 fn main() -> Result<()> {
     match Args::parse().what {
-        What::Envs { steps, repeats } => bench_envs(steps, repeats),
+        What::Envs {
+            steps,
+            repeats,
+            only,
+        } => bench_envs(steps, repeats, only.as_deref().unwrap_or("")),
         What::Train {
             steps,
             threads,
@@ -114,7 +122,7 @@ fn random_actions(n: usize) -> Vec<[f32; 2]> {
         .collect()
 }
 
-fn bench_envs(steps: usize, repeats: usize) -> Result<()> {
+fn bench_envs(steps: usize, repeats: usize, only: &str) -> Result<()> {
     let actions = random_actions(4096);
     // Baseline: the same MuJoCo update without physics engine or collisions, a floor for the
     // per-step cost of the arithmetic alone.
@@ -139,12 +147,16 @@ fn bench_envs(steps: usize, repeats: usize) -> Result<()> {
         1e6 / baseline
     );
     for name in LAYOUT_NAMES {
-        let mut env = make_maze2d(&format!(
+        let id = format!(
             "maze2d-{name}-v{}",
             qtbench_envs::maze2d::MazeLayout::by_name(name)
                 .expect("layout")
                 .version
-        ))?;
+        );
+        if !id.contains(only) {
+            continue;
+        }
+        let mut env = make_maze2d(&id)?;
         env.reset(Some(0));
         let rate = best_rate(steps, repeats, |n| {
             for t in 0..n {
@@ -163,7 +175,7 @@ fn bench_envs(steps: usize, repeats: usize) -> Result<()> {
             baseline / rate
         );
     }
-    bench_locomotion(steps / 4, repeats)
+    bench_locomotion(steps / 4, repeats, only)
 }
 
 /// Gymnasium MuJoCo env steps/s measured on this machine (idle, single thread): the anchors
@@ -174,9 +186,12 @@ const GYMNASIUM_ANCHORS: [(&str, f64); 3] = [
     ("walker2d-like-v0", 4_700.0),
 ];
 
-fn bench_locomotion(steps: usize, repeats: usize) -> Result<()> {
+fn bench_locomotion(steps: usize, repeats: usize, only: &str) -> Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     for (id, anchor) in GYMNASIUM_ANCHORS {
+        if !id.contains(only) {
+            continue;
+        }
         let mut env = qtbench_envs::make_locomotion(id)?;
         let dim = env.action_space().dim();
         let actions: Vec<Vec<f32>> = (0..4096)
