@@ -76,26 +76,36 @@ impl CausalSelfAttention {
         rng: Option<&mut DropoutRng>,
         prob: f64,
     ) -> Tensor<3> {
+        self.forward_queries(x.clone(), x, bias, rng, prob)
+    }
+
+    /// The outputs at `queries [B, M, H]` only (a subset of the tokens of `x [B, N, H]`), which
+    /// attend to every token of `x` under `bias [B, 1, M, N]` (the rows of the full mask that
+    /// belong to those queries).
+    pub fn forward_queries(
+        &self,
+        queries: Tensor<3>,
+        x: Tensor<3>,
+        bias: Tensor<4>,
+        rng: Option<&mut DropoutRng>,
+        prob: f64,
+    ) -> Tensor<3> {
         let [b, n, h] = x.dims();
+        let m = queries.dims()[1];
         let (heads, dh) = (self.heads, h / self.heads);
-        let heads_first = |linear: &Linear| {
-            linear
-                .forward(x.clone())
-                .reshape([b, n, heads, dh])
-                .swap_dims(1, 2)
+        let heads_first = |linear: &Linear, x: Tensor<3>, n: usize| {
+            linear.forward(x).reshape([b, n, heads, dh]).swap_dims(1, 2)
         };
-        let (q, k, v) = (
-            heads_first(&self.query),
-            heads_first(&self.key),
-            heads_first(&self.value),
-        );
+        let q = heads_first(&self.query, queries, m);
+        let k = heads_first(&self.key, x.clone(), n);
+        let v = heads_first(&self.value, x, n);
         let scores = q
             .matmul(k.swap_dims(2, 3))
             .mul_scalar(1.0 / (dh as f32).sqrt())
             + bias;
         let weights = softmax(scores, 3);
         let weights = maybe_dropout(weights, rng, prob);
-        let context = weights.matmul(v).swap_dims(1, 2).reshape([b, n, h]);
+        let context = weights.matmul(v).swap_dims(1, 2).reshape([b, m, h]);
         self.output.forward(context)
     }
 }

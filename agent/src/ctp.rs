@@ -1,6 +1,8 @@
 //! The conditional transformer policy: a GPT over interleaved (R̂, s, a) tokens whose state
 //! tokens predict actions (Decision Transformer's architecture, as the QT code builds it).
 
+use std::ops::Range;
+
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
@@ -51,6 +53,16 @@ pub struct CtpOutput {
     /// a next-state head.
     pub next_states: Option<Tensor<3>>,
 }
+
+/// Returns-to-go `[B, K, 1]`, states `[B, K, S]`, actions `[B, K, A]`, timesteps `[B, K]`,
+/// padding `[B, K]`: the window a policy reads.
+type WindowInputs = (
+    Tensor<3>,
+    Tensor<3>,
+    Tensor<3>,
+    Tensor<2, Int>,
+    Tensor<2, Bool>,
+);
 
 /// The policy π_θ(a_t | R̂_{≤t}, s_{≤t}, a_{<t}).
 #[derive(Module, Debug)]
@@ -112,6 +124,21 @@ impl Ctp {
             .actions
     }
 
+    /// The action `[B, A]` at the last step of each window only (acting in an environment):
+    /// the last block then runs its queries and MLP on one token per window.
+    pub fn act(
+        &self,
+        returns_to_go: Tensor<3>,
+        states: Tensor<3>,
+        actions: Tensor<3>,
+        timesteps: Tensor<2, Int>,
+        padding: Tensor<2, Bool>,
+    ) -> Tensor<2> {
+        let ([b, k, _], a) = (states.dims(), actions.dims()[2]);
+        let inputs = (returns_to_go, states, actions, timesteps, padding);
+        self.run(inputs, k - 1..k, None).actions.reshape([b, a])
+    }
+
     /// [`Ctp::forward`] with dropout masks drawn from `rng` when given (training).
     pub fn forward_with_dropout(
         &self,
@@ -120,6 +147,18 @@ impl Ctp {
         actions: Tensor<3>,
         timesteps: Tensor<2, Int>,
         padding: Tensor<2, Bool>,
+        rng: Option<&mut DropoutRng>,
+    ) -> CtpOutput {
+        let k = states.dims()[1];
+        let inputs = (returns_to_go, states, actions, timesteps, padding);
+        self.run(inputs, 0..k, rng)
+    }
+
+    /// The outputs at the steps `read_steps` of each window (`[B, len, ·]`).
+    fn run(
+        &self,
+        (returns_to_go, states, actions, timesteps, padding): WindowInputs,
+        read_steps: Range<usize>,
         mut rng: Option<&mut DropoutRng>,
     ) -> CtpOutput {
         let [b, k, _] = states.dims();
@@ -142,19 +181,32 @@ impl Ctp {
         );
         let pad: Tensor<3, Bool> = padding.unsqueeze_dim(2);
         let bias = attention_bias(pad.expand([b, k, n]).reshape([b, n * k]));
-        for block in &self.blocks {
+        let (last, inner) = self.blocks.split_last().expect("at least one block");
+        for block in inner {
             x = block.forward(x, bias.clone(), rng.as_deref_mut());
         }
-        let x = self.final_norm.forward(x).reshape([b, k, n, h]);
-        // The state token is the second of (R̂, s, a) and the first of (s, a); the action
-        // token is the last of both.
-        let token = |i: usize| x.clone().narrow(2, i, 1).reshape([b, k, h]);
+        // The heads read the state token (the second of (R̂, s, a), the first of (s, a)) and,
+        // with a next-state head, the action token after it: the last block computes its
+        // output at those tokens only (a third of them for DT and QT; the others still serve
+        // as keys and values).
+        let first = n - 2;
+        let read = if self.state_head.is_some() { 2 } else { 1 };
+        let (from, steps) = (read_steps.start, read_steps.len());
+        let select = |t: Tensor<3>| {
+            let width = t.dims()[2];
+            t.reshape([b, k, n, width])
+                .narrow(1, from, steps)
+                .narrow(2, first, read)
+                .reshape([b, steps * read, width])
+        };
+        let bias_rows =
+            select(bias.reshape([b, n * k, n * k])).reshape([b, 1, steps * read, n * k]);
+        let x = last.forward_selected(x, bias_rows, select, rng.as_deref_mut());
+        let x = self.final_norm.forward(x).reshape([b, steps, read, h]);
+        let token = |i: usize| x.clone().narrow(2, i, 1).reshape([b, steps, h]);
         CtpOutput {
-            actions: self.action_head.forward(token(n - 2)).tanh(),
-            next_states: self
-                .state_head
-                .as_ref()
-                .map(|head| head.forward(token(n - 1))),
+            actions: self.action_head.forward(token(0)).tanh(),
+            next_states: self.state_head.as_ref().map(|head| head.forward(token(1))),
         }
     }
 }

@@ -136,14 +136,13 @@ pub fn evaluate(
                 }
             }
         }
-        let predicted = policy.forward(
+        let last = policy.act(
             Tensor::from_data(TensorData::new(w_rtg, [rows, k, 1]), device),
             Tensor::from_data(TensorData::new(w_states, [rows, k, s]), device),
             Tensor::from_data(TensorData::new(w_actions, [rows, k, a]), device),
             Tensor::<2, Int>::from_data(TensorData::new(w_time, [rows, k]), device),
             Tensor::<2, Bool>::from_data(TensorData::new(w_pad, [rows, k]), device),
         );
-        let last: Tensor<2> = predicted.narrow(1, k - 1, 1).reshape([rows, a]);
         let proposals = last
             .clone()
             .into_data()

@@ -53,19 +53,71 @@ impl GptBlock {
         &self,
         x: Tensor<3>,
         bias: Tensor<4>,
+        rng: Option<&mut DropoutRng>,
+    ) -> Tensor<3> {
+        self.forward_selected(x, bias, |t| t, rng)
+    }
+
+    /// The block's outputs at the tokens `select` picks from `[B, N, H]` (`[B, M, H]`), each
+    /// still attending to every token of `x`; `bias [B, 1, M, N]` holds the mask rows of the
+    /// picked tokens. A last block whose outputs are read at some tokens only needs nothing
+    /// else: its MLP and queries run on those tokens alone.
+    pub fn forward_selected(
+        &self,
+        x: Tensor<3>,
+        bias: Tensor<4>,
+        select: impl Fn(Tensor<3>) -> Tensor<3>,
         mut rng: Option<&mut DropoutRng>,
     ) -> Tensor<3> {
         let p = self.dropout;
-        let attended = self.attn.forward(
-            self.attn_norm.forward(x.clone()),
-            bias,
-            rng.as_deref_mut(),
-            p,
-        );
-        let x = x + maybe_dropout(attended, rng.as_deref_mut(), p);
+        let normed = self.attn_norm.forward(x.clone());
+        let attended =
+            self.attn
+                .forward_queries(select(normed.clone()), normed, bias, rng.as_deref_mut(), p);
+        let x = select(x) + maybe_dropout(attended, rng.as_deref_mut(), p);
         let hidden = self.mlp_in.forward(self.mlp_norm.forward(x.clone()));
         let hidden = relu(hidden);
         let x2 = self.mlp_out.forward(hidden);
         x + maybe_dropout(x2, rng, p)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::attention::attention_bias;
+    use burn::tensor::{Bool, Distribution};
+
+    #[test]
+    fn outputs_at_selected_tokens_equal_the_full_block_at_those_tokens() {
+        let device = Device::default();
+        let block = GptBlockConfig::new(8).with_heads(2).init(&device);
+        // Two sequences of 3 steps × 3 tokens, the first with one padded step.
+        let (b, k, n, h) = (2, 3, 3, 8);
+        let x = Tensor::<3>::random([b, k * n, h], Distribution::Default, &device);
+        let padding = Tensor::<2, Bool>::from_data(
+            [
+                [true, true, true, false, false, false, false, false, false],
+                [false; 9],
+            ],
+            &device,
+        );
+        let bias = attention_bias(padding);
+        let select = |t: Tensor<3>| t.reshape([b, k, n, h]).narrow(2, 1, 1).reshape([b, k, h]);
+        let rows = bias
+            .clone()
+            .reshape([b, k, n, k * n])
+            .narrow(2, 1, 1)
+            .reshape([b, 1, k, k * n]);
+        let full = select(block.forward(x.clone(), bias, None));
+        let picked = block.forward_selected(x, rows, select, None);
+        assert_eq!(picked.dims(), [b, k, h]);
+        let (full, picked) = (
+            full.into_data().try_to_vec::<f32>().unwrap(),
+            picked.into_data().try_to_vec::<f32>().unwrap(),
+        );
+        for (u, v) in full.iter().zip(&picked) {
+            assert!((u - v).abs() < 1e-5, "{u} vs {v}");
+        }
     }
 }

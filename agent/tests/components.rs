@@ -253,6 +253,30 @@ fn actions_depend_only_on_the_past() {
 }
 
 #[test]
+fn acting_reads_the_last_step_of_the_full_forward_pass() {
+    let device = Device::flex();
+    let policy = small_policy(&device);
+    let states: Vec<f32> = (0..15).map(|i| (i as f32 * 0.53).cos()).collect();
+    let actions: Vec<f32> = (0..10).map(|i| (i as f32 * 0.17).sin() * 0.7).collect();
+    for pad in [vec![false; 5], vec![true, true, false, false, false]] {
+        let w = window(
+            &device,
+            states.clone(),
+            actions.clone(),
+            vec![4.0, 3.0, 2.0, 1.0, 0.5],
+            pad,
+        );
+        let all = act(&policy, w.clone());
+        let last = policy
+            .act(w.0, w.1, w.2, w.3, w.4)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        assert_close(&last, &all[8..], "act() is forward() at the last step");
+    }
+}
+
+#[test]
 fn soft_update_is_the_convex_blend_and_keeps_ids() {
     let device = Device::flex();
     device.seed(1);

@@ -243,22 +243,33 @@ fn bench_config(name: &str) -> Result<QtConfig> {
         .with_ema_every(1))
 }
 
-/// Model FLOPs of one full QT step, matmuls only (2·m·n·k each): the policy runs 4 forwards'
-/// worth (EMA forward, online forward + backward ≈ 3×), one critic 12 forwards' worth (twin
-/// targets 2, twin regression forward + backward 6, the actor's Q1 and Q2 forward + backward 4).
-fn step_flops(c: &QtConfig, state_dim: usize, action_dim: usize) -> f64 {
+/// FLOPs of one full QT step, matmuls only (2·m·n·k each), as `(model, executed)`: the model
+/// count is what the official code computes (every token through every block); the executed
+/// count is this implementation's, whose last block runs queries and MLP on the state tokens
+/// only. The policy runs 4 forwards' worth (EMA forward, online forward + backward ≈ 3×), one
+/// critic 12 forwards' worth (twin targets 2, twin regression forward + backward 6, the actor's
+/// Q1 and Q2 forward + backward 4).
+fn step_flops(c: &QtConfig, state_dim: usize, action_dim: usize) -> (f64, f64) {
     let (b, k, h) = (c.batch_size as f64, c.context as f64, c.hidden as f64);
     let t = 3.0 * k;
     let per_layer = 24.0 * t * h * h + 4.0 * t * t * h;
+    // Keys and values for every token; queries, output projection and MLP for the K state
+    // tokens.
+    let last_layer = 4.0 * t * h * h + 20.0 * k * h * h + 4.0 * k * t * h;
     let embed = 2.0 * k * h * (1.0 + state_dim as f64 + action_dim as f64)
         + 2.0 * k * h * action_dim as f64;
-    let policy = b * (c.layers as f64 * per_layer + embed);
+    let layers = c.layers as f64;
+    let policy = b * (layers * per_layer + embed);
+    let policy_executed = b * ((layers - 1.0) * per_layer + last_layer + embed);
     let w = c.critic_hidden as f64;
     let critic_one = 2.0
         * b
         * k
         * ((state_dim + action_dim) as f64 * w + (c.critic_layers as f64 - 1.0) * w * w + w);
-    4.0 * policy + 12.0 * critic_one
+    (
+        4.0 * policy + 12.0 * critic_one,
+        4.0 * policy_executed + 12.0 * critic_one,
+    )
 }
 
 fn train_one(name: &str, steps: usize) -> Result<()> {
@@ -304,7 +315,8 @@ fn train_one(name: &str, steps: usize) -> Result<()> {
         black_box(trainer.train_step(b));
     }
     let ms = start.elapsed().as_secs_f64() * 1e3 / steps as f64;
-    println!("{ms} {}", step_flops(&config, 4, 2));
+    let (model, executed) = step_flops(&config, 4, 2);
+    println!("{ms} {model} {executed}");
     Ok(())
 }
 
@@ -324,8 +336,9 @@ fn bench_train(
     malloc_defaults: bool,
 ) -> Result<()> {
     let exe = std::env::current_exe()?;
+    println!("GFLOP/step: the model's count (every token through every block, as the official code computes it) / what this implementation executes; GFLOP/s: executed FLOPs per second");
     println!(
-        "{:<8} {:>7} {:>10} {:>9} {:>10} {:>9}   vs PyTorch",
+        "{:<8} {:>7} {:>10} {:>9} {:>15} {:>9}   vs PyTorch",
         "config", "threads", "ms/step", "steps/s", "GFLOP/step", "GFLOP/s"
     );
     for name in configs {
@@ -345,7 +358,11 @@ fn bench_train(
             }
             let text = String::from_utf8_lossy(&out.stdout);
             let mut it = text.split_whitespace().map(|v| v.parse::<f64>());
-            let (ms, flops) = (it.next().unwrap()?, it.next().unwrap()?);
+            let (ms, model, executed) = (
+                it.next().unwrap()?,
+                it.next().unwrap()?,
+                it.next().unwrap()?,
+            );
             let anchor = PYTORCH_ANCHORS
                 .iter()
                 .find(|(c, t, _)| c == name && *t == n)
@@ -354,13 +371,13 @@ fn bench_train(
                 })
                 .unwrap_or_default();
             println!(
-                "{:<8} {:>7} {:>10.1} {:>9.2} {:>10.2} {:>9.1}   {anchor}",
+                "{:<8} {:>7} {:>10.1} {:>9.2} {:>15} {:>9.1}   {anchor}",
                 name,
                 n,
                 ms,
                 1e3 / ms,
-                flops / 1e9,
-                flops / 1e9 / (ms / 1e3)
+                format!("{:.2} / {:.2}", model / 1e9, executed / 1e9),
+                executed / 1e9 / (ms / 1e3)
             );
         }
     }
