@@ -201,7 +201,7 @@ impl Ctp {
         };
         let bias_rows =
             select(bias.reshape([b, n * k, n * k])).reshape([b, 1, steps * read, n * k]);
-        let x = last.forward_selected(x, bias_rows, select, rng.as_deref_mut());
+        let x = last.forward_selected(x, bias_rows, select, rng);
         let x = self.final_norm.forward(x).reshape([b, steps, read, h]);
         let token = |i: usize| x.clone().narrow(2, i, 1).reshape([b, steps, h]);
         CtpOutput {
