@@ -38,12 +38,32 @@ impl QNetwork {
 }
 
 /// Mish, x·tanh(softplus(x)), written as x·n/(n + 2) with n = eˣ(eˣ + 2): one exponential
-/// instead of burn's exp, log1p and tanh (the three were 11 % of a training step). Inputs above
-/// 20 are clamped inside the exponential, where the ratio is 1 in f32 anyway.
+/// instead of burn's exp, log1p and tanh. Inputs above 20 are clamped inside the exponential,
+/// where the ratio is 1 in f32 anyway.
+///
+/// The value and its slope are computed outside the autodiff graph, which then records one
+/// product and one sum, x·slope + (value − x·slope), whose gradient is exactly the slope:
+/// autodiff of the formula itself recorded seven operations and their backward passes (≈ 15 % of
+/// a small training step).
 pub fn mish(x: Tensor<2>) -> Tensor<2> {
-    let e = x.clone().clamp_max(20.0).exp();
-    let n = e.clone() * (e + 2.0);
-    x * n.clone() / (n + 2.0)
+    let plain = x.clone().without_autodiff();
+    let e = plain.clone().clamp_max(20.0).exp();
+    let n = e.clone() * (e.clone() + 2.0);
+    // tanh(softplus(x))
+    let t = n.clone() / (n + 2.0);
+    let value = plain.clone() * t.clone();
+    if !x.is_tracked() {
+        return if x.is_autodiff() {
+            value.autodiff()
+        } else {
+            value
+        };
+    }
+    // d/dx x·tanh(softplus(x)) = tanh(softplus(x)) + x·(1 − tanh²(softplus(x)))·σ(x)
+    let sigmoid = e.clone() / (e + 1.0);
+    let slope = t.clone() + plain.clone() * (t.square().neg() + 1.0) * sigmoid;
+    let offset = value - plain * slope.clone();
+    x * slope.autodiff() + offset.autodiff()
 }
 
 /// Q_φ1 and Q_φ2, trained on the same targets (double Q-learning).
@@ -110,6 +130,17 @@ mod tests {
             .try_to_vec::<f32>()
             .unwrap();
         let y = y.into_data().try_to_vec::<f32>().unwrap();
+        // Outside autodiff (target critics, inference) the value is the same.
+        let plain = mish(Tensor::<2>::from_data(
+            TensorData::new(xs.to_vec(), [1, xs.len()]),
+            &Device::default(),
+        ))
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+        for (u, v) in y.iter().zip(&plain) {
+            assert!((u - v).abs() <= 1e-6 * (1.0 + u.abs()), "{u} vs {v}");
+        }
         for (i, &x) in xs.iter().enumerate() {
             let x = x as f64;
             let softplus = x.exp().ln_1p();

@@ -18,8 +18,10 @@ pub mod qt;
 pub mod sampler;
 pub mod soft_update;
 pub mod targets;
+pub mod threads;
 
 pub use allocator::keep_freed_tensor_memory;
 pub use eval::{evaluate, EvalConfig, EvalResult};
 pub use qt::{Method, QtConfig, QtTrainer, Selection, StepMetrics};
 pub use sampler::{SamplerConfig, StateNormalizer, WindowBatch, WindowSampler};
+pub use threads::on_tensor_threads;

@@ -56,6 +56,10 @@ enum What {
         /// `keep_freed_tensor_memory`, which `train` applies).
         #[arg(long)]
         malloc_defaults: bool,
+        /// Call the tensor kernels from the main thread, outside rayon's pool (the baseline of
+        /// `on_tensor_threads`, which `train` applies).
+        #[arg(long)]
+        outside_pool: bool,
     },
     /// Cost of one evaluation (all episodes × all candidate RTGs stepped together, one batched
     /// policy and critic pass per env step) beside the same episodes evaluated one at a time,
@@ -74,6 +78,8 @@ enum What {
         steps: usize,
         #[arg(long)]
         malloc_defaults: bool,
+        #[arg(long)]
+        outside_pool: bool,
     },
 }
 
@@ -89,17 +95,23 @@ fn main() -> Result<()> {
             threads,
             configs,
             malloc_defaults,
-        } => bench_train(steps, &threads, &configs, malloc_defaults),
-        What::Eval { episodes } => bench_eval(episodes),
+            outside_pool,
+        } => bench_train(steps, &threads, &configs, malloc_defaults, outside_pool),
+        What::Eval { episodes } => qtbench_agent::on_tensor_threads(|| bench_eval(episodes)),
         What::TrainOne {
             config,
             steps,
             malloc_defaults,
+            outside_pool,
         } => {
             if !malloc_defaults {
                 qtbench_agent::keep_freed_tensor_memory();
             }
-            train_one(&config, steps)
+            if outside_pool {
+                train_one(&config, steps)
+            } else {
+                qtbench_agent::on_tensor_threads(|| train_one(&config, steps))
+            }
         }
     }
 }
@@ -334,6 +346,7 @@ fn bench_train(
     threads: &[usize],
     configs: &[String],
     malloc_defaults: bool,
+    outside_pool: bool,
 ) -> Result<()> {
     let exe = std::env::current_exe()?;
     println!("GFLOP/step: the model's count (every token through every block, as the official code computes it) / what this implementation executes; GFLOP/s: executed FLOPs per second");
@@ -348,6 +361,9 @@ fn bench_train(
             args.extend(["--steps", &steps]);
             if malloc_defaults {
                 args.push("--malloc-defaults");
+            }
+            if outside_pool {
+                args.push("--outside-pool");
             }
             let out = std::process::Command::new(&exe)
                 .args(args)

@@ -196,6 +196,10 @@ fn truncate_log(path: &Path, steps_done: usize) -> Result<()> {
 fn main() -> Result<()> {
     let args = Args::parse();
     qtbench_agent::keep_freed_tensor_memory();
+    qtbench_agent::on_tensor_threads(|| run(args))
+}
+
+fn run(args: Args) -> Result<()> {
     let dataset = qtbench_datasets::load(&args.dataset)
         .with_context(|| format!("loading dataset {}", args.dataset.display()))?;
     let manifest = dataset.manifest.clone();
