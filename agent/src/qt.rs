@@ -283,6 +283,62 @@ pub fn next_state_loss(predicted: Tensor<3>, states: Tensor<3>, mask: Tensor<2>)
     (error * pairs.clone()).sum() / pairs.sum().clamp_min(1.0)
 }
 
+/// Regresses both critics on the window's Bellman targets, bootstrapped from `bootstrap`
+/// (see [`bootstrap_values`]); returns loss and grad norm.
+fn critic_step(
+    critic: &mut TwinCritic,
+    optim: &mut ModuleOptimizer,
+    config: &QtConfig,
+    online: &BatchTensors,
+    plain: &BatchTensors,
+    bootstrap: Tensor<2>,
+    lr: f64,
+) -> (f64, f64) {
+    let [b, k, s] = plain.states.dims();
+    let a = plain.actions.dims()[2];
+    let (targets, weights) = bellman_targets(
+        config.target,
+        config.discount,
+        plain.rewards.clone(),
+        plain.dones.clone(),
+        plain.mask.clone(),
+        bootstrap,
+    );
+    let targets = Tensor::<2>::from_inner(targets);
+    let weights = Tensor::<2>::from_inner(weights);
+    let count = weights.clone().sum().clamp_min(1.0);
+
+    let (q1, q2) = critic.forward(
+        online.states.clone().reshape([b * k, s]),
+        online.actions.clone().reshape([b * k, a]),
+    );
+    let se = |q: Tensor<2>| (q.reshape([b, k]) - targets.clone()).square() * weights.clone();
+    let loss = (se(q1) + se(q2)).sum() / count;
+    let loss_value = loss.clone().into_scalar::<f32>() as f64;
+    let mut grads = GradientsParams::from_grads(loss.backward(), &*critic);
+    let norm = clip_global_norm(&*critic, &mut grads, config.grad_norm);
+    *critic = optim.step(lr, critic.clone(), grads);
+    (loss_value, norm)
+}
+
+/// min Q'(s_t, â_t) at every position `[B, K]`, â ~ π_θ'(window): what the n-step targets
+/// bootstrap from. Inference-only networks on inference-only tensors.
+fn bootstrap_values(
+    ema_policy: &Ctp,
+    critic_target: &TwinCritic,
+    plain: &BatchTensors,
+) -> Tensor<2> {
+    let [b, k, s] = plain.states.dims();
+    let next_actions = plain.predict_with(ema_policy);
+    let a = next_actions.dims()[2];
+    critic_target
+        .min_q(
+            plain.states.clone().reshape([b * k, s]),
+            next_actions.reshape([b * k, a]),
+        )
+        .reshape([b, k])
+}
+
 /// burn's device generator (initialisation) is process-wide: two trainers in one
 /// process would interleave their draws. Holding this lock from reseeding to the last draw
 /// keeps every run reproducible from its seed.
@@ -377,16 +433,39 @@ impl QtTrainer {
             ..StepMetrics::default()
         };
 
-        // Q-value function learning (Eq. 4).
-        if self.config.uses_critic() {
-            let plain = BatchTensors::new(batch, &self.device.clone().inner());
-            let (loss, norm) = self.critic_step(&online, &plain, lr);
+        // Q-value function learning (Eq. 4) needs nothing of the online policy, and the
+        // policy's forward pass for Eq. 6 nothing of the critics: with two threads the two
+        // run side by side. The actor loss then reads the updated critics, as in Algorithm 1.
+        let plain = self
+            .config
+            .uses_critic()
+            .then(|| BatchTensors::new(batch, &self.device.clone().inner()));
+        let Self {
+            config,
+            policy,
+            ema_policy,
+            critic,
+            critic_target,
+            critic_optim,
+            ..
+        } = self;
+        let (critic_metrics, policy_output) = rayon::join(
+            || {
+                plain.as_ref().map(|plain| {
+                    let bootstrap = bootstrap_values(ema_policy, critic_target, plain);
+                    critic_step(critic, critic_optim, config, &online, plain, bootstrap, lr)
+                })
+            },
+            || online.forward_with(policy, Some(&mut dropout)),
+        );
+        if let Some((loss, norm)) = critic_metrics {
             metrics.critic_loss = loss;
             metrics.critic_grad_norm = norm;
         }
 
         // Policy learning (Eq. 6).
-        let (bc, state, q, norm) = self.actor_step(&online, lr, rng.random_bool(0.5), &mut dropout);
+        let (bc, state, q, norm) =
+            self.actor_step(&online, policy_output, lr, rng.random_bool(0.5));
         metrics.bc_loss = bc;
         metrics.state_loss = state;
         metrics.mean_q = q.0;
@@ -399,56 +478,18 @@ impl QtTrainer {
         metrics
     }
 
-    /// Regresses both critics on the window's Bellman targets; returns loss and grad norm.
-    fn critic_step(&mut self, online: &BatchTensors, plain: &BatchTensors, lr: f64) -> (f64, f64) {
-        let [b, k, _] = plain.states.dims();
-        let (s, a) = (self.state_dim, self.action_dim);
-        // â ~ π_θ'(window), then min Q'(s_t, â_t) at every position.
-        let next_actions = plain.predict_with(&self.ema_policy);
-        let bootstrap = self
-            .critic_target
-            .min_q(
-                plain.states.clone().reshape([b * k, s]),
-                next_actions.reshape([b * k, a]),
-            )
-            .reshape([b, k]);
-        let (targets, weights) = bellman_targets(
-            self.config.target,
-            self.config.discount,
-            plain.rewards.clone(),
-            plain.dones.clone(),
-            plain.mask.clone(),
-            bootstrap,
-        );
-        let targets = Tensor::<2>::from_inner(targets);
-        let weights = Tensor::<2>::from_inner(weights);
-        let count = weights.clone().sum().clamp_min(1.0);
-
-        let (q1, q2) = self.critic.forward(
-            online.states.clone().reshape([b * k, s]),
-            online.actions.clone().reshape([b * k, a]),
-        );
-        let se = |q: Tensor<2>| (q.reshape([b, k]) - targets.clone()).square() * weights.clone();
-        let loss = (se(q1) + se(q2)).sum() / count;
-        let loss_value = loss.clone().into_scalar::<f32>() as f64;
-        let mut grads = GradientsParams::from_grads(loss.backward(), &self.critic);
-        let norm = clip_global_norm(&self.critic, &mut grads, self.config.grad_norm);
-        self.critic = self.critic_optim.step(lr, self.critic.clone(), grads);
-        (loss_value, norm)
-    }
-
     /// L_DT (+ λ·L_state) − α·Q with α = η / mean|Q_j| (detached) and (i, j) a random order
-    /// of the critics. Returns (L_DT, L_state, (mean Q_i, Q term), grad norm).
+    /// of the critics, on the policy's `output` for these windows (with dropout). Returns
+    /// (L_DT, L_state, (mean Q_i, Q term), grad norm).
     fn actor_step(
         &mut self,
         online: &BatchTensors,
+        output: CtpOutput,
         lr: f64,
         swap: bool,
-        dropout: &mut DropoutRng,
     ) -> (f64, f64, (f64, f64), f64) {
         let [b, k, _] = online.states.dims();
         let (s, a) = (self.state_dim, self.action_dim);
-        let output = online.forward_with(&self.policy, Some(dropout));
         let predicted = output.actions;
         let mask = online.mask.clone();
         let valid = mask.clone().sum().clamp_min(1.0);

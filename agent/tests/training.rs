@@ -184,3 +184,29 @@ fn checkpoints_round_trip_and_resume_exactly() {
         .unwrap();
     assert!(err.to_string().contains("different configuration"), "{err}");
 }
+
+#[test]
+fn training_does_not_depend_on_the_thread_count() {
+    // The critic update and the policy's forward pass run side by side on two threads and one
+    // after the other on one; the kernels split their work by thread count. Neither may show
+    // in the results.
+    let device = Device::flex();
+    let config = tiny(Method::Qt, 14);
+    let data = batches(14);
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut trainer = QtTrainer::new(config.clone(), 3, 2, &device);
+            let metrics: Vec<_> = data.iter().map(|b| trainer.train_step(b)).collect();
+            (metrics, act_of(&trainer, &data[0], &device))
+        })
+    };
+    let (one, one_actions) = run(1);
+    let (two, two_actions) = run(2);
+    assert_eq!(one, two);
+    assert_eq!(one_actions, two_actions);
+    assert!(one.iter().all(|m| m.critic_loss > 0.0 && m.mean_q != 0.0));
+}
