@@ -13,6 +13,7 @@ pub mod dropout;
 pub mod eval;
 pub mod gpt_block;
 pub mod grad_clip;
+pub mod grad_sum;
 pub mod presets;
 pub mod qt;
 pub mod sampler;

@@ -17,12 +17,14 @@ use burn::optim::{AdamConfig, AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::critic::{CriticConfig, TwinCritic};
 use crate::ctp::{Ctp, CtpConfig, CtpOutput};
 use crate::dropout::DropoutRng;
 use crate::grad_clip::clip_global_norm;
+use crate::grad_sum::sum_gradients;
 use crate::sampler::WindowBatch;
 use crate::soft_update::soft_update;
 use crate::targets::{bellman_targets, TargetKind};
@@ -94,6 +96,12 @@ pub struct QtConfig {
     pub learning_rate: f64,
     #[config(default = 1e-4)]
     pub actor_weight_decay: f64,
+    /// The policy update runs on this many slices of each batch, each with its own copy of
+    /// the policy and autodiff graph, whose gradients are summed into one step: the batch's
+    /// gradient up to summation order. Slices run side by side on several threads and are
+    /// faster on one too (smaller activations); results do not depend on the thread count.
+    #[config(default = 2)]
+    pub micro_batches: usize,
     /// Global gradient-norm clip of both networks (paper Table 9: 5–20).
     #[config(default = 9.0)]
     pub grad_norm: f64,
@@ -266,21 +274,44 @@ impl BatchTensors {
 /// denominator detached (TD3+BC's normalisation; α = η / mean|Q|). Returns (loss, mean Q_i).
 pub fn normalized_q_loss(qi: Tensor<2>, qj: Tensor<2>, mask: Tensor<2>) -> (Tensor<1>, Tensor<1>) {
     let valid = mask.clone().sum().clamp_min(1.0);
-    let mean_qi = (qi * mask.clone()).sum() / valid.clone();
-    let scale = ((qj.abs() * mask).sum() / valid).detach().clamp_min(1e-6);
-    (-(mean_qi.clone() / scale), mean_qi)
+    let scale = ((qj.abs() * mask.clone()).sum() / valid.clone())
+        .detach()
+        .clamp_min(Q_SCALE_FLOOR);
+    let q_sum = (qi * mask).sum();
+    (q_term(q_sum.clone(), valid.clone(), scale), q_sum / valid)
+}
+
+/// mean|Q_j| is floored here: a critic that outputs zeros would otherwise divide by zero.
+const Q_SCALE_FLOOR: f32 = 1e-6;
+
+/// −Σ Q_i / (valid · scale): the Q term from a sum of Q_i over valid positions, the number
+/// of valid positions and the detached mean|Q_j| (all three over the whole batch when a slice
+/// of it supplies the sum).
+fn q_term(q_sum: Tensor<1>, valid: Tensor<1>, scale: Tensor<1>) -> Tensor<1> {
+    -(q_sum / (valid * scale))
 }
 
 /// MSE of next-state predictions `[B, K, S]` (position t predicts s_{t+1}) against the
 /// window's own states, over the positions t < K−1 where both t and t+1 are real steps.
 pub fn next_state_loss(predicted: Tensor<3>, states: Tensor<3>, mask: Tensor<2>) -> Tensor<1> {
+    let pairs = next_state_pairs(mask.clone()).sum().clamp_min(1.0);
+    next_state_error_sum(predicted, states, mask) / pairs
+}
+
+/// 1 at the positions t < K−1 where both t and t+1 are real steps `[B, K−1]`.
+fn next_state_pairs(mask: Tensor<2>) -> Tensor<2> {
+    let k = mask.dims()[1];
+    mask.clone().narrow(1, 0, k - 1) * mask.narrow(1, 1, k - 1)
+}
+
+/// The next-state squared errors (mean over state dimensions) summed over those pairs.
+fn next_state_error_sum(predicted: Tensor<3>, states: Tensor<3>, mask: Tensor<2>) -> Tensor<1> {
     let [b, k, _] = states.dims();
-    let pairs = mask.clone().narrow(1, 0, k - 1) * mask.narrow(1, 1, k - 1);
     let error = (predicted.narrow(1, 0, k - 1) - states.narrow(1, 1, k - 1))
         .square()
         .mean_dim(2)
         .reshape([b, k - 1]);
-    (error * pairs.clone()).sum() / pairs.sum().clamp_min(1.0)
+    (error * next_state_pairs(mask)).sum()
 }
 
 /// Regresses both critics on the window's Bellman targets, bootstrapped from `bootstrap`
@@ -369,6 +400,23 @@ impl BatchTensors {
     }
 }
 
+/// One slice of a training batch for the policy update, with its own copy of the policy
+/// (forked: the slices' autodiff graphs share nothing and can run side by side).
+struct ActorSlice {
+    windows: BatchTensors,
+    policy: Ctp,
+    dropout: DropoutRng,
+}
+
+/// A slice's share of the actor loss before the whole-batch normaliser of the Q term is known.
+struct ActorPart {
+    policy: Ctp,
+    bc: Tensor<1>,
+    state: Option<Tensor<1>>,
+    /// (Σ Q_i, Σ |Q_j| detached) over the slice's valid positions.
+    q: Option<(Tensor<1>, Tensor<1>)>,
+}
+
 /// The networks and optimiser state of one training run.
 pub struct QtTrainer {
     pub config: QtConfig,
@@ -422,41 +470,63 @@ impl QtTrainer {
         let step = self.step;
         // Dropout and the critic choice are reseeded per step, so a resumed run repeats the
         // uninterrupted one.
-        let mut dropout = DropoutRng::seed_from_u64(
-            self.config.seed ^ (step as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
-        );
+        let step_seed = self.config.seed ^ (step as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15);
         let mut rng = ChaCha8Rng::seed_from_u64(self.config.seed.wrapping_add(step as u64));
         let lr = self.config.learning_rate_at(step);
-        let online = BatchTensors::new(batch, &self.device);
+        let device = self.device.clone();
         let mut metrics = StepMetrics {
             step,
             ..StepMetrics::default()
         };
 
+        // The policy learns on `micro_batches` slices of the batch, each with its own copy of
+        // the policy and so its own autodiff graph (see `QtConfig::micro_batches`).
+        let mut slices: Vec<ActorSlice> = batch
+            .split(self.config.micro_batches)
+            .iter()
+            .enumerate()
+            .map(|(i, slice)| ActorSlice {
+                windows: BatchTensors::new(slice, &device),
+                policy: self.policy.clone().fork(&device),
+                dropout: DropoutRng::seed_from_u64(
+                    step_seed ^ (i as u64).wrapping_mul(0xd1b5_4a32_d192_ed03),
+                ),
+            })
+            .collect();
+
         // Q-value function learning (Eq. 4) needs nothing of the online policy, and the
-        // policy's forward pass for Eq. 6 nothing of the critics: with two threads the two
-        // run side by side. The actor loss then reads the updated critics, as in Algorithm 1.
+        // policy's forward passes for Eq. 6 nothing of the critics: they run side by side.
+        // The actor loss then reads the updated critics, as in Algorithm 1.
         let plain = self
             .config
             .uses_critic()
-            .then(|| BatchTensors::new(batch, &self.device.clone().inner()));
+            .then(|| BatchTensors::new(batch, &device.clone().inner()));
         let Self {
             config,
-            policy,
             ema_policy,
             critic,
             critic_target,
             critic_optim,
             ..
         } = self;
-        let (critic_metrics, policy_output) = rayon::join(
+        let (critic_metrics, outputs) = rayon::join(
             || {
                 plain.as_ref().map(|plain| {
+                    let online = BatchTensors::new(batch, &device);
                     let bootstrap = bootstrap_values(ema_policy, critic_target, plain);
                     critic_step(critic, critic_optim, config, &online, plain, bootstrap, lr)
                 })
             },
-            || online.forward_with(policy, Some(&mut dropout)),
+            || {
+                slices
+                    .par_iter_mut()
+                    .map(|slice| {
+                        slice
+                            .windows
+                            .forward_with(&slice.policy, Some(&mut slice.dropout))
+                    })
+                    .collect::<Vec<_>>()
+            },
         );
         if let Some((loss, norm)) = critic_metrics {
             metrics.critic_loss = loss;
@@ -465,7 +535,7 @@ impl QtTrainer {
 
         // Policy learning (Eq. 6).
         let (bc, state, q, norm) =
-            self.actor_step(&online, policy_output, lr, rng.random_bool(0.5));
+            self.actor_step(batch, slices, outputs, lr, rng.random_bool(0.5));
         metrics.bc_loss = bc;
         metrics.state_loss = state;
         metrics.mean_q = q.0;
@@ -479,54 +549,109 @@ impl QtTrainer {
     }
 
     /// L_DT (+ λ·L_state) − α·Q with α = η / mean|Q_j| (detached) and (i, j) a random order
-    /// of the critics, on the policy's `output` for these windows (with dropout). Returns
-    /// (L_DT, L_state, (mean Q_i, Q term), grad norm).
+    /// of the critics, from the policy's `outputs` on the `slices` of `batch` (with dropout).
+    /// Every mean is over the whole batch, so the slices' losses sum to the batch's and their
+    /// gradients to its gradient. Returns (L_DT, L_state, (mean Q_i, Q term), grad norm).
     fn actor_step(
         &mut self,
-        online: &BatchTensors,
-        output: CtpOutput,
+        batch: &WindowBatch,
+        slices: Vec<ActorSlice>,
+        outputs: Vec<CtpOutput>,
         lr: f64,
         swap: bool,
     ) -> (f64, f64, (f64, f64), f64) {
-        let [b, k, _] = online.states.dims();
-        let (s, a) = (self.state_dim, self.action_dim);
-        let predicted = output.actions;
-        let mask = online.mask.clone();
-        let valid = mask.clone().sum().clamp_min(1.0);
-        let per_step = (predicted.clone() - online.actions.clone())
-            .square()
-            .mean_dim(2)
-            .reshape([b, k]);
-        let bc = (per_step * mask.clone()).sum() / valid.clone();
-        let bc_value = bc.clone().into_scalar::<f32>() as f64;
-        let (bc, state_value) = match output.next_states {
-            Some(next) => {
-                let state = next_state_loss(next, online.states.clone(), mask.clone());
-                let value = state.clone().into_scalar::<f32>() as f64;
-                (bc + state.mul_scalar(self.config.state_loss_weight), value)
-            }
-            None => (bc, 0.0),
-        };
+        let device = self.device.clone();
+        let scalar = |v: f32| Tensor::<1>::from_data(TensorData::new(vec![v], [1]), &device);
+        let valid = scalar(batch.mask.iter().sum::<f32>().max(1.0));
+        // The number of (t, t+1) pairs of real steps, the next-state loss's denominator.
+        let pairs: f32 = batch
+            .mask
+            .chunks(batch.context)
+            .flat_map(|window| window.windows(2).map(|w| w[0] * w[1]))
+            .sum();
+        let pairs = scalar(pairs.max(1.0));
+        let with_q = self.config.train_with_q && self.config.eta > 0.0;
+        let (critic, state_weight) = (&self.critic, self.config.state_loss_weight);
 
-        let (loss, q_values) = if self.config.train_with_q && self.config.eta > 0.0 {
-            let (q1, q2) = self.critic.forward(
-                online.states.clone().reshape([b * k, s]),
-                predicted.reshape([b * k, a]),
-            );
-            let (qi, qj) = if swap { (q2, q1) } else { (q1, q2) };
-            let (q_loss, mean_qi) = normalized_q_loss(qi.reshape([b, k]), qj.reshape([b, k]), mask);
-            let values = (
-                mean_qi.into_scalar::<f32>() as f64,
-                q_loss.clone().into_scalar::<f32>() as f64,
-            );
-            (bc + q_loss.mul_scalar(self.config.eta), values)
-        } else {
-            (bc, (0.0, 0.0))
-        };
-        let mut grads = GradientsParams::from_grads(loss.backward(), &self.policy);
+        // Each slice's share of L_DT and L_state, and its sums of Q_i and |Q_j|.
+        let parts: Vec<ActorPart> = slices
+            .into_par_iter()
+            .zip(outputs)
+            .map(|(slice, output)| {
+                let w = &slice.windows;
+                let [b, k, s] = w.states.dims();
+                let predicted = output.actions;
+                let a = predicted.dims()[2];
+                let per_step = (predicted.clone() - w.actions.clone())
+                    .square()
+                    .mean_dim(2)
+                    .reshape([b, k]);
+                let bc = (per_step * w.mask.clone()).sum() / valid.clone();
+                let state = output.next_states.map(|next| {
+                    next_state_error_sum(next, w.states.clone(), w.mask.clone()) / pairs.clone()
+                });
+                let q = with_q.then(|| {
+                    let (q1, q2) = critic.clone().fork(&device).forward(
+                        w.states.clone().reshape([b * k, s]),
+                        predicted.reshape([b * k, a]),
+                    );
+                    let (qi, qj) = if swap { (q2, q1) } else { (q1, q2) };
+                    let mask = w.mask.clone().reshape([b * k, 1]);
+                    let abs_qj = (qj.abs() * mask.clone()).sum().detach();
+                    ((qi * mask).sum(), abs_qj)
+                });
+                ActorPart {
+                    policy: slice.policy,
+                    bc,
+                    state,
+                    q,
+                }
+            })
+            .collect();
+
+        // α's detached denominator: mean|Q_j| over the whole batch.
+        let scale = with_q.then(|| {
+            let abs_sum = parts
+                .iter()
+                .filter_map(|p| p.q.as_ref().map(|q| q.1.clone().into_scalar::<f32>()))
+                .sum::<f32>();
+            scalar(abs_sum).detach() / valid.clone()
+        });
+        let scale = scale.map(|s| s.clamp_min(Q_SCALE_FLOOR));
+        let value = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
+        let mut totals = (0.0, 0.0, 0.0);
+        let mut losses = Vec::with_capacity(parts.len());
+        for part in parts {
+            totals.0 += value(&part.bc);
+            let mut loss = part.bc;
+            if let Some(state) = part.state {
+                totals.1 += value(&state);
+                loss = loss + state.mul_scalar(state_weight);
+            }
+            if let (Some((q_sum, _)), Some(scale)) = (part.q, &scale) {
+                totals.2 += value(&q_sum);
+                let term = q_term(q_sum, valid.clone(), scale.clone());
+                loss = loss + term.mul_scalar(self.config.eta);
+            }
+            losses.push((part.policy, loss));
+        }
+        let grads: Vec<GradientsParams> = losses
+            .into_par_iter()
+            .map(|(policy, loss)| GradientsParams::from_grads(loss.backward(), &policy))
+            .collect();
+        let mut grads = sum_gradients(&self.policy, grads);
         let norm = clip_global_norm(&self.policy, &mut grads, self.config.grad_norm);
         self.policy = self.actor_optim.step(lr, self.policy.clone(), grads);
-        (bc_value, state_value, q_values, norm)
+
+        let valid = value(&valid);
+        let q_values = match &scale {
+            Some(scale) => {
+                let mean_qi = totals.2 / valid;
+                (mean_qi, -mean_qi / value(scale))
+            }
+            None => (0.0, 0.0),
+        };
+        (totals.0, totals.1, q_values, norm)
     }
 
     /// EMA of the policy every `ema_every` steps from `ema_start`; Polyak for the critics.

@@ -76,6 +76,37 @@ pub struct WindowBatch {
     pub mask: Vec<f32>,
 }
 
+impl WindowBatch {
+    /// The batch cut into `parts` consecutive slices of windows (as equal as possible; fewer
+    /// when the batch is smaller than `parts`).
+    pub fn split(&self, parts: usize) -> Vec<WindowBatch> {
+        let parts = parts.clamp(1, self.batch.max(1));
+        let k = self.context;
+        let mut slices = Vec::with_capacity(parts);
+        let mut start = 0;
+        for i in 0..parts {
+            let len = self.batch / parts + usize::from(i < self.batch % parts);
+            let rows =
+                |v: &[f32], width: usize| v[start * k * width..(start + len) * k * width].to_vec();
+            slices.push(WindowBatch {
+                batch: len,
+                context: k,
+                state_dim: self.state_dim,
+                action_dim: self.action_dim,
+                states: rows(&self.states, self.state_dim),
+                actions: rows(&self.actions, self.action_dim),
+                rewards: rows(&self.rewards, 1),
+                returns_to_go: rows(&self.returns_to_go, 1),
+                timesteps: self.timesteps[start * k..(start + len) * k].to_vec(),
+                dones: rows(&self.dones, 1),
+                mask: rows(&self.mask, 1),
+            });
+            start += len;
+        }
+        slices
+    }
+}
+
 /// Everything the sampler needs to know, besides the data.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SamplerConfig {

@@ -210,3 +210,44 @@ fn training_does_not_depend_on_the_thread_count() {
     assert_eq!(one_actions, two_actions);
     assert!(one.iter().all(|m| m.critic_loss > 0.0 && m.mean_q != 0.0));
 }
+
+#[test]
+fn slices_of_a_batch_give_the_whole_batch_update() {
+    // Without dropout (whose masks are drawn per slice) the policy update on 1, 2 or 3 slices
+    // is the same update up to float summation order: every mean is over the whole batch.
+    let device = Device::flex();
+    let data = batches(3);
+    let run = |slices: usize| {
+        let config = tiny(Method::Qt, 3)
+            .with_dropout(0.0)
+            .with_state_loss_weight(0.5)
+            .with_micro_batches(slices);
+        let mut trainer = QtTrainer::new(config, 3, 2, &device);
+        let metrics: Vec<_> = data.iter().map(|b| trainer.train_step(b)).collect();
+        (metrics, act_of(&trainer, &data[0], &device))
+    };
+    let (whole, whole_actions) = run(1);
+    for slices in [2, 3] {
+        let (sliced, sliced_actions) = run(slices);
+        for (w, s) in whole.iter().zip(&sliced) {
+            for (name, u, v) in [
+                ("bc", w.bc_loss, s.bc_loss),
+                ("state", w.state_loss, s.state_loss),
+                ("mean q", w.mean_q, s.mean_q),
+                ("q term", w.q_loss, s.q_loss),
+                ("actor grad norm", w.actor_grad_norm, s.actor_grad_norm),
+                ("critic loss", w.critic_loss, s.critic_loss),
+            ] {
+                assert!(
+                    (u - v).abs() <= 1e-4 * (1.0 + u.abs()),
+                    "{slices} slices, step {}: {name} {u} vs {v}",
+                    w.step
+                );
+            }
+            assert!(w.actor_grad_norm > 0.0 && w.state_loss > 0.0);
+        }
+        for (u, v) in whole_actions.iter().zip(&sliced_actions) {
+            assert!((u - v).abs() < 1e-4, "{slices} slices: action {u} vs {v}");
+        }
+    }
+}

@@ -60,6 +60,11 @@ struct Args {
     batch_size: Option<usize>,
     #[arg(long)]
     context: Option<usize>,
+    /// Slices of each batch the policy update runs on, each with its own autodiff graph, side
+    /// by side on several threads (the batch's gradient up to summation order; results do
+    /// not depend on the thread count, but do on this number) [default: 2].
+    #[arg(long)]
+    micro_batches: Option<usize>,
     #[arg(long, value_enum, default_value = "n-step")]
     target: Target,
     /// Weight of the next-state prediction loss from the action tokens (the official QT code
@@ -148,6 +153,9 @@ fn config_from(args: &Args, manifest: &qtbench_datasets::Manifest) -> Result<QtC
     if let Some(v) = args.context {
         config = config.with_context(v);
     }
+    if let Some(v) = args.micro_batches {
+        config = config.with_micro_batches(v);
+    }
     let ema_start = 1000.min(config.steps / 10);
     config = config
         .with_target(match args.target {
@@ -166,6 +174,12 @@ fn config_from(args: &Args, manifest: &qtbench_datasets::Manifest) -> Result<QtC
         .with_ema_start(ema_start);
     if config.steps == 0 || config.batch_size == 0 || config.context < 2 {
         bail!("--steps and --batch-size must be positive and --context at least 2");
+    }
+    if config.micro_batches == 0 || config.micro_batches > config.batch_size {
+        bail!(
+            "--micro-batches must be between 1 and the batch size ({})",
+            config.batch_size
+        );
     }
     Ok(config.normalized())
 }
