@@ -562,7 +562,8 @@ impl QtTrainer {
     ) -> (f64, f64, (f64, f64), f64) {
         let device = self.device.clone();
         let scalar = |v: f32| Tensor::<1>::from_data(TensorData::new(vec![v], [1]), &device);
-        let valid = scalar(batch.mask.iter().sum::<f32>().max(1.0));
+        let valid_count = batch.mask.iter().sum::<f32>().max(1.0);
+        let valid = scalar(valid_count);
         // The number of (t, t+1) pairs of real steps, the next-state loss's denominator.
         let pairs: f32 = batch
             .mask
@@ -615,9 +616,8 @@ impl QtTrainer {
                 .iter()
                 .filter_map(|p| p.q.as_ref().map(|q| q.1.clone().into_scalar::<f32>()))
                 .sum::<f32>();
-            scalar(abs_sum).detach() / valid.clone()
+            (abs_sum / valid_count).max(Q_SCALE_FLOOR)
         });
-        let scale = scale.map(|s| s.clamp_min(Q_SCALE_FLOOR));
         let value = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
         let mut totals = (0.0, 0.0, 0.0);
         let mut losses = Vec::with_capacity(parts.len());
@@ -628,9 +628,9 @@ impl QtTrainer {
                 totals.1 += value(&state);
                 loss = loss + state.mul_scalar(state_weight);
             }
-            if let (Some((q_sum, _)), Some(scale)) = (part.q, &scale) {
+            if let (Some((q_sum, _)), Some(scale)) = (part.q, scale) {
                 totals.2 += value(&q_sum);
-                let term = q_term(q_sum, valid.clone(), scale.clone());
+                let term = q_term(q_sum, valid.clone(), scalar(scale));
                 loss = loss + term.mul_scalar(self.config.eta);
             }
             losses.push((part.policy, loss));
@@ -643,11 +643,10 @@ impl QtTrainer {
         let norm = clip_global_norm(&self.policy, &mut grads, self.config.grad_norm);
         self.policy = self.actor_optim.step(lr, self.policy.clone(), grads);
 
-        let valid = value(&valid);
-        let q_values = match &scale {
+        let q_values = match scale {
             Some(scale) => {
-                let mean_qi = totals.2 / valid;
-                (mean_qi, -mean_qi / value(scale))
+                let mean_qi = totals.2 / valid_count as f64;
+                (mean_qi, -mean_qi / scale as f64)
             }
             None => (0.0, 0.0),
         };
