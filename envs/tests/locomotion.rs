@@ -385,3 +385,128 @@ fn built_in_morphologies_are_valid() {
         assert_eq!(task.id, id);
     }
 }
+
+#[test]
+fn observed_velocities_are_clipped_to_ten_for_hopper_and_walker_only() {
+    for (id, clipped) in [
+        ("hopper-like-v0", true),
+        ("walker2d-like-v0", true),
+        ("halfcheetah-like-v0", false),
+    ] {
+        let env = env(id);
+        let qpos = env.initial_qpos();
+        let mut qvel = vec![0.0; qpos.len()];
+        qvel[0] = 15.0;
+        qvel[2] = -12.5;
+        qvel[3] = 9.5;
+        let obs = env.observe(&qpos, &qvel);
+        let v = &obs[qpos.len() - 1..];
+        let want = if clipped {
+            [10.0, 0.0, -10.0, 9.5]
+        } else {
+            [15.0, 0.0, -12.5, 9.5]
+        };
+        assert_eq!(&v[..4], &want, "{id}");
+        // Positions are never clipped.
+        assert_eq!(&obs[..qpos.len() - 1], &qpos[1..], "{id}");
+    }
+}
+
+#[test]
+fn health_limits_are_gymnasiums_open_intervals() {
+    let hopper = locomotion::task("hopper-like-v0").unwrap().healthy.unwrap();
+    let walker = locomotion::task("walker2d-like-v0")
+        .unwrap()
+        .healthy
+        .unwrap();
+    let q = |z: f32, pitch: f32, joint: f32| vec![0.0, z, pitch, joint, 0.0, 0.0];
+    let v = |w: f32| vec![0.0, 0.0, 0.0, w, 0.0, 0.0];
+    // Hopper: z > 0.7, |pitch| < 0.2, every |qpos[2..]| and |qvel| < 100.
+    assert!(hopper.check(&q(0.71, 0.0, 0.0), &v(0.0)));
+    assert!(!hopper.check(&q(0.69, 0.0, 0.0), &v(0.0)));
+    assert!(
+        hopper.check(&q(5.0, 0.19, 0.0), &v(0.0)),
+        "no upper z limit"
+    );
+    assert!(!hopper.check(&q(1.2, -0.21, 0.0), &v(0.0)));
+    assert!(hopper.check(&q(1.2, 0.0, 99.0), &v(-99.0)));
+    assert!(
+        !hopper.check(&q(1.2, 0.0, 100.5), &v(0.0)),
+        "joint angle out of the state range"
+    );
+    assert!(
+        !hopper.check(&q(1.2, 0.0, 0.0), &v(-100.5)),
+        "velocity out of the state range"
+    );
+    // Walker2d: 0.8 < z < 2, |pitch| < 1, no state range.
+    let w = |z: f32, pitch: f32| vec![0.0, z, pitch, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let still = vec![0.0; 9];
+    assert!(walker.check(&w(0.81, 0.0), &still));
+    assert!(!walker.check(&w(0.79, 0.0), &still));
+    assert!(walker.check(&w(1.99, 0.99), &still));
+    assert!(!walker.check(&w(2.01, 0.0), &still));
+    assert!(!walker.check(&w(1.2, -1.01), &still));
+    assert!(walker.check(
+        &w(1.2, 0.0),
+        &[0.0, 0.0, 0.0, 500.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    ));
+}
+
+#[test]
+fn termination_is_decided_on_the_post_step_state() {
+    // The hopper in the air (no contact) pitching at 5 rad/s: 8 ms carry the pitch by 0.04.
+    let mut hopper = env("hopper-like-v0");
+    let mut pose = |pitch: f32, rate: f32| {
+        hopper.reset(Some(0));
+        let mut qpos = hopper.initial_qpos();
+        qpos[1] = 2.5;
+        qpos[2] = pitch;
+        let mut qvel = vec![0.0; qpos.len()];
+        qvel[2] = rate;
+        hopper.set_mujoco_state(&qpos, &qvel);
+        let step = hopper.step(&[0.0; 3]).unwrap();
+        let bonus = hopper.last_reward_terms().unwrap().healthy_bonus;
+        (step, hopper.mujoco_state().0[2], bonus)
+    };
+    // Healthy before, unhealthy after: terminated, and no healthy bonus for that step.
+    let (step, after, bonus) = pose(0.19, 5.0);
+    assert!(after > 0.2, "{after}");
+    assert!(step.terminated && !step.truncated);
+    assert_eq!(bonus, 0.0);
+    // Unhealthy before, healthy after: the episode goes on, with its bonus.
+    let (step, after, bonus) = pose(0.21, -5.0);
+    assert!(after < 0.2, "{after}");
+    assert!(!step.terminated);
+    assert_eq!(bonus, 1.0);
+}
+
+#[test]
+fn a_reset_mid_episode_clears_the_delayed_return() {
+    for id in ["hopper-like-v0", "maze2d-umaze-dense-v1"] {
+        let mut dense = make(id).unwrap();
+        let mut delayed = make(&format!("{id}-delayed")).unwrap();
+        let dim = dense.action_space().dim();
+        let action = vec![0.0; dim];
+        // Half an episode, then a reset: what it earned must not reach the next episode.
+        delayed.reset(Some(1));
+        for _ in 0..20 {
+            assert!(!delayed.step(&action).unwrap().truncated);
+        }
+        delayed.reset(Some(2));
+        dense.reset(Some(2));
+        let mut total = 0.0f64;
+        loop {
+            let d = dense.step(&action).unwrap();
+            let s = delayed.step(&action).unwrap();
+            total += f64::from(d.reward);
+            if d.terminated || d.truncated {
+                assert!(
+                    (f64::from(s.reward) - total).abs() < 1e-3,
+                    "{id}: {} vs {total}",
+                    s.reward
+                );
+                break;
+            }
+        }
+    }
+}

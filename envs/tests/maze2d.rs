@@ -143,7 +143,8 @@ fn reward_is_computed_from_the_post_step_state() {
     // during the step: the post-step state decides, so the reward is 0.
     let mut env = sparse("open");
     env.reset(Some(0));
-    env.set_state([2.45, 3.0, 5.0, 0.0]);
+    assert_eq!(env.goal(), [2.2, 3.2]);
+    env.set_state([2.65, 3.2, 5.0, 0.0]);
     assert_eq!(env.step(&[1.0, 0.0]).unwrap().reward, 0.0);
 }
 
@@ -152,17 +153,61 @@ fn sparse_and_dense_rewards_at_known_points() {
     let sparse_env = sparse("umaze");
     let dense_env = make_maze2d("maze2d-umaze-dense-v1").unwrap();
     let goal = sparse_env.goal();
-    assert_eq!(goal, [1.0, 1.0]);
+    assert_eq!(goal, [1.2, 1.2]);
     let cases = [
-        ([1.0, 1.0], 1.0, 1.0f32),
-        ([1.5, 1.0], 1.0, (-0.5f32).exp()),
-        ([1.0, 1.51], 0.0, (-0.51f32).exp()),
-        ([3.0, 3.0], 0.0, (-(8.0f32).sqrt()).exp()),
+        ([1.2, 1.2], 1.0, 1.0f32),
+        ([1.69, 1.2], 1.0, (-0.49f32).exp()),
+        ([1.2, 1.71], 0.0, (-0.51f32).exp()),
+        // The goal cell's centre is 0.2·√2 from D4RL's goal.
+        ([1.0, 1.0], 1.0, (-(0.08f32).sqrt()).exp()),
+        ([3.2, 3.2], 0.0, (-(8.0f32).sqrt()).exp()),
     ];
     for (p, s, d) in cases {
         assert_eq!(sparse_env.reward_at(p), s, "sparse at {p:?}");
         assert!((dense_env.reward_at(p) - d).abs() < 1e-6, "dense at {p:?}");
     }
+}
+
+#[test]
+fn goals_and_resets_keep_d4rls_place_relative_to_the_walls() {
+    // D4RL's goal is the goal cell's integer qpos, 0.2 past the centre towards +row/+col:
+    // (hand-computed) 0.3 from the nearest wall in umaze, medium and large, whose goal cells
+    // have a wall on their +row side, and 1.3 in the open room.
+    for (name, goal, clearance) in [
+        ("open", [2.2, 3.2], 1.3),
+        ("umaze", [1.2, 1.2], 0.3),
+        ("medium", [6.2, 6.2], 0.3),
+        ("large", [7.2, 9.2], 0.3),
+    ] {
+        let env = sparse(name);
+        assert_eq!(env.goal(), goal, "{name}");
+        let d = env.layout().distance_to_walls(goal);
+        assert!((d - clearance).abs() < 1e-5, "{name}: {d}");
+    }
+    // So the sparse reward's 0.5 disc reaches 0.2 into umaze's wall (2,1): its reachable part
+    // is smaller than a disc around the cell centre, which only touched the walls.
+    let env = sparse("umaze");
+    let inside_wall = [1.6, 1.2];
+    assert_eq!(env.layout().cell_at(inside_wall), Some((2, 1)));
+    assert!(env.layout().is_wall((2, 1)));
+    assert_eq!(env.reward_at(inside_wall), 1.0);
+    // Resets in umaze's bottom-left cell (3,1): x ∈ [3.1, 3.3], y ∈ [1.1, 1.3], so the ball
+    // starts 0.2–0.4 from the +row wall (x = 3.5) and 0.6–0.8 from the −col wall (y = 0.5).
+    let mut env = sparse("umaze");
+    let mut extremes = [f32::INFINITY, f32::NEG_INFINITY];
+    for seed in 0..2000 {
+        let obs = env.reset(Some(seed));
+        if env.layout().cell_at([obs[0], obs[1]]) == Some((3, 1)) {
+            let to_wall = 3.5 - obs[0];
+            assert!((0.2 - 1e-6..=0.4 + 1e-6).contains(&to_wall), "{to_wall}");
+            assert!(
+                (0.6 - 1e-6..=0.8 + 1e-6).contains(&(obs[1] - 0.5)),
+                "{obs:?}"
+            );
+            extremes = [extremes[0].min(to_wall), extremes[1].max(to_wall)];
+        }
+    }
+    assert!(extremes[0] < 0.22 && extremes[1] > 0.38, "{extremes:?}");
 }
 
 #[test]
@@ -175,7 +220,12 @@ fn reset_follows_d4rl_distribution_and_seeds() {
         let obs = env.reset(Some(seed));
         let cell = layout.cell_at([obs[0], obs[1]]).unwrap();
         assert!(cells.contains(&cell));
-        assert!((obs[0] - cell.0 as f32).abs() <= 0.1 && (obs[1] - cell.1 as f32).abs() <= 0.1);
+        // D4RL resets to the cell's integer qpos ± 0.1: 0.1 to 0.3 past the centre.
+        let offset = [obs[0] - cell.0 as f32, obs[1] - cell.1 as f32];
+        assert!(
+            offset.iter().all(|o| (0.1 - 1e-6..=0.3 + 1e-6).contains(o)),
+            "{offset:?}"
+        );
         assert!(obs[2].abs() < 0.6 && obs[3].abs() < 0.6);
         seen.insert(cell);
     }
@@ -200,6 +250,13 @@ fn episodes_truncate_at_the_d4rl_limit_and_never_terminate() {
             assert!(!step.terminated);
             assert_eq!(step.truncated, t == limit, "{name} step {t}");
         }
+        // A truncated episode is over: stepping on needs a reset, as for the bodies.
+        assert!(matches!(
+            env.step(&[0.1, -0.1]),
+            Err(EnvError::NotReset { .. })
+        ));
+        env.reset(None);
+        assert!(env.step(&[0.1, -0.1]).is_ok());
     }
 }
 

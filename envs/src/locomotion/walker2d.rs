@@ -11,7 +11,8 @@ fn hinge(name: &'static str, anchor: [f32; 2], range_deg: [f32; 2]) -> Hinge {
 }
 
 /// Thigh, leg and foot of one side; `torso` is link 0, `first` the index of this thigh.
-fn leg(side: &'static [&'static str; 3], first: usize, foot_friction: f32) -> Vec<Link> {
+/// Walker2d-v5 gives both feet friction 0.9 (v4's left foot had 1.9).
+fn leg(side: &'static [&'static str; 3], first: usize) -> Vec<Link> {
     let capsule = |from, to, radius| vec![Capsule { from, to, radius }];
     vec![
         Link {
@@ -36,7 +37,7 @@ fn leg(side: &'static [&'static str; 3], first: usize, foot_friction: f32) -> Ve
             capsules: capsule([0.0, 0.1], [0.2, 0.1], 0.06),
             parent: Some(first + 1),
             hinge: Some(hinge(side[2], [0.0, 0.1], [-45.0, 45.0])),
-            friction: foot_friction,
+            friction: 0.9,
         },
     ]
 }
@@ -54,8 +55,8 @@ pub fn morphology() -> Morphology {
         hinge: None,
         friction: 0.9,
     }];
-    links.extend(leg(&["thigh", "leg", "foot"], 1, 0.9));
-    links.extend(leg(&["thigh_left", "leg_left", "foot_left"], 4, 1.9));
+    links.extend(leg(&["thigh", "leg", "foot"], 1));
+    links.extend(leg(&["thigh_left", "leg_left", "foot_left"], 4));
     Morphology {
         links,
         density: 1000.0,

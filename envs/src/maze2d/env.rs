@@ -5,7 +5,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use rapier3d::prelude::*;
 
-use super::layout::{cell_center, MazeLayout};
+use super::layout::{cell_anchor, MazeLayout};
 use crate::env::{validate_action, BoxSpace, Env, EnvError, Step};
 
 /// Radius of the point mass (MuJoCo `particle` geom).
@@ -109,7 +109,7 @@ impl Maze2dEnv {
             .friction(1.0)
             .restitution(0.0);
         let (ball, _) = world.insert(body, collider);
-        let start = cell_center(layout.goal());
+        let start = cell_anchor(layout.goal());
         let mut env = Self {
             id: id.into(),
             layout,
@@ -132,7 +132,8 @@ impl Maze2dEnv {
         self.reward_kind
     }
 
-    /// The fixed evaluation goal (centre of the `G` cell).
+    /// The fixed evaluation goal: D4RL's integer qpos of the `G` cell, 0.2 off its centre
+    /// towards +row, +col (see [`super::layout`]).
     pub fn goal(&self) -> [f32; 2] {
         self.layout.goal_point()
     }
@@ -182,12 +183,12 @@ impl Maze2dEnv {
         Ok(self.state())
     }
 
-    /// D4RL's reset distribution: a uniformly chosen free cell (goal included) plus
-    /// U(−0.1, 0.1) on each coordinate, velocity ~ N(0, 0.1²).
+    /// D4RL's reset distribution: a uniformly chosen free cell's integer qpos (goal cell
+    /// included) plus U(−0.1, 0.1) on each coordinate, velocity ~ N(0, 0.1²).
     fn sample_initial_state(&mut self) -> [f32; 4] {
         let cells = self.layout.free_cells();
         let cell = cells[self.rng.random_range(0..cells.len())];
-        let centre = cell_center(cell);
+        let centre = cell_anchor(cell);
         let noise = Normal::new(0.0f32, 0.1).expect("valid normal");
         [
             centre[0] + self.rng.random_range(-0.1..0.1),
@@ -234,11 +235,13 @@ impl Env for Maze2dEnv {
         }
         let state = self.simulate(action)?;
         self.elapsed += 1;
+        let truncated = self.elapsed >= self.layout.max_episode_steps;
+        self.needs_reset = truncated;
         Ok(Step {
             observation: state.to_vec(),
             reward: self.reward_at([state[0], state[1]]),
             terminated: false,
-            truncated: self.elapsed >= self.layout.max_episode_steps,
+            truncated,
         })
     }
 }

@@ -1,8 +1,13 @@
 //! D4RL maze2d layouts (`d4rl/pointmaze/maze_model.py`) and the grid geometry derived from them.
 //!
 //! Coordinates are cell-centred: the centre of cell (row, col) is the point (x, y) = (row, col),
-//! each cell is a unit square, and a wall cell is the box [row ± 0.5] × [col ± 0.5]. D4RL's raw
-//! MuJoCo qpos is the same frame shifted by −0.2 on both axes; qtbench drops that offset.
+//! each cell is a unit square, and a wall cell is the box [row ± 0.5] × [col ± 0.5].
+//!
+//! D4RL's raw MuJoCo qpos is this frame shifted by −0.2 on both axes (its walls sit at world
+//! (row+1, col+1), the particle body at world (1.2, 1.2)), and D4RL places goals, resets and
+//! planner waypoints at *integer* qpos. So every such point sits [`D4RL_ANCHOR_OFFSET`] off
+//! its cell's centre towards +row, +col: qpos `(r, c)` is the point `(r + 0.2, c + 0.2)` here
+//! ([`cell_anchor`]), and D4RL's `gridify_state` (rounding qpos) is [`anchor_cell`].
 
 /// A grid cell as (row, col).
 pub type Cell = (usize, usize);
@@ -90,9 +95,9 @@ impl MazeLayout {
         self.goal
     }
 
-    /// The goal as a point (its cell centre).
+    /// The goal as a point: D4RL's integer qpos of the goal cell, 0.2 off its centre.
     pub fn goal_point(&self) -> [f32; 2] {
-        cell_center(self.goal)
+        cell_anchor(self.goal)
     }
 
     /// True for wall cells and for anything outside the grid.
@@ -184,6 +189,27 @@ pub fn cell_center(cell: Cell) -> [f32; 2] {
     [cell.0 as f32, cell.1 as f32]
 }
 
+/// How far D4RL's integer qpos of a cell lies from the cell's centre, on both axes.
+pub const D4RL_ANCHOR_OFFSET: f32 = 0.2;
+
+/// D4RL's integer qpos `(row, col)` in this frame: where D4RL puts a cell's goal, reset point
+/// and (before jitter) waypoint, 0.2 off the centre towards +row, +col.
+pub fn cell_anchor(cell: Cell) -> [f32; 2] {
+    [
+        cell.0 as f32 + D4RL_ANCHOR_OFFSET,
+        cell.1 as f32 + D4RL_ANCHOR_OFFSET,
+    ]
+}
+
+/// D4RL's `gridify_state`: the cell whose anchor is nearest (`round(qpos)`), which is not
+/// always the cell containing the point (within 0.2 of a cell's −row/−col side it rounds to
+/// the neighbour, possibly a wall). `None` below the grid's first row or column.
+pub fn anchor_cell(point: [f32; 2]) -> Option<Cell> {
+    let r = (point[0] - D4RL_ANCHOR_OFFSET).round();
+    let c = (point[1] - D4RL_ANCHOR_OFFSET).round();
+    (r >= 0.0 && c >= 0.0).then_some((r as usize, c as usize))
+}
+
 /// Signed distance from a point to an axis-aligned box (negative inside).
 fn box_signed_distance(point: [f32; 2], center: [f32; 2], half: [f32; 2]) -> f32 {
     let dx = (point[0] - center[0]).abs() - half[0];
@@ -232,6 +258,25 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn anchors_sit_where_d4rl_puts_integer_qpos() {
+        // qpos (1, 1) of umaze's goal cell: 0.2 towards +row/+col from the centre (1, 1).
+        assert_eq!(cell_anchor((1, 1)), [1.2, 1.2]);
+        let umaze = MazeLayout::by_name("umaze").unwrap();
+        assert_eq!(umaze.goal_point(), [1.2, 1.2]);
+        // Its wall neighbours (0, 1) and (1, 0) are 0.7 away from the goal point, (2, 1) 0.3.
+        assert!((umaze.distance_to_walls(umaze.goal_point()) - 0.3).abs() < 1e-6);
+        // gridify rounds qpos = point − 0.2: the cell containing a point, except within 0.2
+        // of its −row/−col side, where D4RL rounds to the neighbour.
+        assert_eq!(anchor_cell([3.0, 1.0]), Some((3, 1)));
+        assert_eq!(anchor_cell([3.49, 1.0]), Some((3, 1)));
+        assert_eq!(anchor_cell([2.75, 0.75]), Some((3, 1)));
+        // (2.65, 1.0) lies in cell (3, 1) but rounds to (2, 1): umaze's wall.
+        assert_eq!(umaze.cell_at([2.65, 1.0]), Some((3, 1)));
+        assert_eq!(anchor_cell([2.65, 1.0]), Some((2, 1)));
+        assert_eq!(anchor_cell([-0.4, 1.0]), None);
     }
 
     #[test]

@@ -7,4 +7,7 @@ pub use env::{
     implicit_damped_velocity, Maze2dEnv, RewardKind, ACTUATOR_GEAR, BALL_DENSITY, BALL_MASS,
     BALL_RADIUS, DT, JOINT_DAMPING, MAX_SPEED,
 };
-pub use layout::{cell_center, Cell, MazeLayout, WallBox, LAYOUT_NAMES};
+pub use layout::{
+    anchor_cell, cell_anchor, cell_center, Cell, MazeLayout, WallBox, D4RL_ANCHOR_OFFSET,
+    LAYOUT_NAMES,
+};
