@@ -1,7 +1,7 @@
 //! D4RL's maze2d behaviour data: one continuous run of the waypoint controller towards random
 //! goal cells, rewards relabelled against the task's fixed goal from the post-step state.
 
-use qtbench_envs::maze2d::{cell_center, Maze2dEnv, MazeLayout};
+use qtbench_envs::maze2d::{cell_anchor, Maze2dEnv, MazeLayout};
 use qtbench_envs::{Env, EnvError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -20,8 +20,9 @@ pub struct Maze2dCollectConfig {
     /// Standard deviation of Gaussian noise added to the controller's action before clipping
     /// (D4RL's `--noisy` used 0.5; its default is none).
     pub action_noise: f32,
-    /// A goal not reached within this many steps is abandoned for a new one (D4RL: the episode
-    /// limit).
+    /// A goal still not reached after this many steps on it is abandoned for a new one on the
+    /// next step (D4RL's `ts >= max_episode_steps` check, so a goal lasts at most this many
+    /// steps plus one; D4RL uses the episode limit).
     pub steps_per_goal: usize,
 }
 
@@ -63,7 +64,15 @@ pub fn collect_maze2d(
 
     let first = env.reset(Some(config.seed));
     let mut state = [first[0], first[1], first[2], first[3]];
-    let mut goal = free[rng.random_range(0..free.len())];
+    // D4RL's `set_target()`: a random free cell's integer qpos + U(−0.1, 0.1), recorded as
+    // `infos/goal`; the controller drives to the cell's integer qpos.
+    let draw_goal = |rng: &mut ChaCha8Rng| {
+        let cell = free[rng.random_range(0..free.len())];
+        let anchor = cell_anchor(cell);
+        let jitter = [rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1)];
+        (cell, [anchor[0] + jitter[0], anchor[1] + jitter[1]])
+    };
+    let (mut goal, mut goal_point) = draw_goal(&mut rng);
     controller.set_target(&layout, [state[0], state[1]], goal, &mut rng);
     let (mut steps_on_goal, mut episode_step) = (0, 0);
     for t in 0..n {
@@ -73,11 +82,11 @@ pub fn collect_maze2d(
                 *a = (*a + noise.sample(&mut rng)).clamp(-1.0, 1.0);
             }
         }
+        let switch = reached || steps_on_goal >= config.steps_per_goal;
         let next = env.simulate(&action)?;
         steps_on_goal += 1;
         episode_step += 1;
         let timeout = episode_step >= limit || t + 1 == n;
-        let switch = reached || steps_on_goal >= config.steps_per_goal;
         data.observations.extend_from_slice(&state);
         data.actions.extend_from_slice(&action);
         data.rewards.push(env.reward_at([next[0], next[1]]));
@@ -85,13 +94,17 @@ pub fn collect_maze2d(
         data.terminals.push(false);
         data.timeouts.push(timeout);
         data.goal_switches.push(switch);
-        data.goals.extend_from_slice(&cell_center(goal));
+        data.goals.extend_from_slice(&goal_point);
         if timeout {
             episode_step = 0;
         }
         if switch {
-            goal = free[rng.random_range(0..free.len())];
-            controller.set_target(&layout, [next[0], next[1]], goal, &mut rng);
+            (goal, goal_point) = draw_goal(&mut rng);
+            // D4RL re-plans only when the gridified target changes: a goal drawn in the cell
+            // just reached keeps the old plan (and counts as reached again at once).
+            if controller.target() != Some(goal) {
+                controller.set_target(&layout, [next[0], next[1]], goal, &mut rng);
+            }
             steps_on_goal = 0;
         }
         state = next;

@@ -2,14 +2,18 @@
 //!
 //! D4RL runs 50 sweeps of Q-iteration (γ 0.99) on the deterministic 4-connected grid and rolls
 //! out the greedy policy; on such a grid that greedy rollout is a shortest path, which a
-//! breadth-first search from the target gives exactly (and for any maze size).
+//! breadth-first search from the target gives exactly while every distance stays below the 50
+//! sweeps (the largest maze's longest path is 20 moves; a test checks). Equal-length paths are
+//! split as `np.argmax` splits equal Q-values: the first move in gridcraft's action order.
 
 use std::collections::VecDeque;
 
 use qtbench_envs::maze2d::{Cell, MazeLayout};
 
-/// Moves in a fixed order; ties between equally short paths go to the earlier move.
-const MOVES: [(isize, isize); 4] = [(-1, 0), (1, 0), (0, -1), (0, 1)];
+/// Moves as (Δrow, Δcol) in gridcraft's action order (`grid_env.py`: UP = (0, −1),
+/// DOWN = (0, +1), LEFT = (−1, 0), RIGHT = (+1, 0) on its (row, col) grid; NOOP, action 0, never
+/// wins away from the target); ties between equally short paths go to the earlier move.
+pub const MOVES: [(isize, isize); 4] = [(0, -1), (0, 1), (-1, 0), (1, 0)];
 
 /// Distance fields to every free cell of one maze, computed once.
 #[derive(Debug, Clone)]
@@ -62,13 +66,31 @@ impl GridPlanner {
 
     /// The cells visited on a shortest path from `from` to `to`, excluding `from` and ending
     /// with `to`; `[to]` when they coincide, `None` when no path exists.
+    ///
+    /// `from` may be a wall cell (D4RL's rounding puts a ball within 0.2 of a wall into it):
+    /// as Q-iteration does there, the first move goes to the free neighbour nearest to `to`.
     pub fn path(&self, from: Cell, to: Cell) -> Option<Vec<Cell>> {
-        let mut d = self.distance(from, to)?;
+        let (mut cell, mut path) = match self.distance(from, to) {
+            Some(_) => (from, Vec::new()),
+            None => {
+                self.distance(to, to)?;
+                let first = MOVES
+                    .iter()
+                    .filter_map(|&m| step(from, m))
+                    .filter_map(|next| Some((self.distance(next, to)?, next)))
+                    .min_by_key(|&(d, _)| d)?
+                    .1;
+                (first, vec![first])
+            }
+        };
+        let mut d = self.distance(cell, to)?;
         if d == 0 {
-            return Some(vec![to]);
+            if path.is_empty() {
+                path.push(to);
+            }
+            return Some(path);
         }
-        let mut path = Vec::with_capacity(d as usize);
-        let mut cell = from;
+        path.reserve(d as usize);
         while d > 0 {
             cell = MOVES
                 .iter()
@@ -136,5 +158,48 @@ mod tests {
         assert_eq!(planner.distance((0, 0), (1, 1)), None);
         let large = MazeLayout::by_name("large").unwrap();
         assert_eq!(GridPlanner::new(&large).distance((1, 1), (7, 9)), Some(14));
+    }
+
+    #[test]
+    fn every_distance_is_within_d4rls_fifty_q_iteration_sweeps() {
+        for name in LAYOUT_NAMES {
+            let layout = MazeLayout::by_name(name).unwrap();
+            let planner = GridPlanner::new(&layout);
+            let cells = layout.free_cells();
+            let longest = cells
+                .iter()
+                .flat_map(|&a| cells.iter().map(move |&b| (a, b)))
+                .map(|(a, b)| planner.distance(a, b).unwrap())
+                .max()
+                .unwrap();
+            assert!(longest < 50, "{name}: {longest}");
+        }
+    }
+
+    #[test]
+    fn ties_break_in_gridcrafts_action_order() {
+        // Open room, (1,1) -> (3,3): every monotone path is shortest. Gridcraft tries
+        // "UP" (col − 1), "DOWN" (col + 1), "LEFT" (row − 1), "RIGHT" (row + 1) in that
+        // order, so the greedy rollout moves along the column first, then down the rows.
+        let open = MazeLayout::by_name("open").unwrap();
+        let planner = GridPlanner::new(&open);
+        assert_eq!(
+            planner.path((1, 1), (3, 3)).unwrap(),
+            vec![(1, 2), (1, 3), (2, 3), (3, 3)]
+        );
+        assert_eq!(
+            planner.path((3, 5), (1, 3)).unwrap(),
+            vec![(3, 4), (3, 3), (2, 3), (1, 3)]
+        );
+        // From a wall cell (where D4RL's rounding can put a ball) the first move enters the
+        // free neighbour nearest the target; umaze's wall (2,1) borders (1,1) and (3,1).
+        let umaze = MazeLayout::by_name("umaze").unwrap();
+        let planner = GridPlanner::new(&umaze);
+        assert_eq!(
+            planner.path((2, 1), (1, 3)).unwrap(),
+            vec![(1, 1), (1, 2), (1, 3)]
+        );
+        assert_eq!(planner.path((2, 1), (3, 2)).unwrap(), vec![(3, 1), (3, 2)]);
+        assert_eq!(planner.path((2, 1), (1, 1)).unwrap(), vec![(1, 1)]);
     }
 }
