@@ -80,6 +80,48 @@ fn collect_writes_a_loadable_dataset_and_regenerates_it_byte_identically() {
 }
 
 #[test]
+fn a_collect_killed_mid_write_leaves_nothing_that_loads() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("umaze");
+    collect_umaze(3, &out);
+    // Regenerate with another seed (about 20 MB of data) and kill it while data.npz is written.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_collect"))
+        .args([
+            "maze2d-umaze-v1",
+            "--steps",
+            "400000",
+            "--seed",
+            "9",
+            "--out",
+        ])
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let partial = out.join("data.npz.partial");
+    loop {
+        if partial.exists() {
+            child.kill().unwrap();
+            break;
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("collect finished ({status}) before the write could be interrupted");
+        }
+        std::thread::sleep(std::time::Duration::from_micros(200));
+    }
+    child.wait().unwrap();
+    // The old manifest was withdrawn before the write began: neither the old data nor the
+    // partial new data loads.
+    assert!(!out.join("manifest.json").exists());
+    let err = qtbench_datasets::load(&out).unwrap_err();
+    assert!(err.to_string().contains("manifest.json"), "{err}");
+    // Collecting again finishes the job.
+    collect_umaze(9, &out);
+    assert_eq!(qtbench_datasets::load(&out).unwrap().manifest.seed, 9);
+}
+
+#[test]
 fn unknown_ids_and_bad_flags_fail_with_clear_messages() {
     let run = collect(&["maze2d-atlantis-v1", "--steps", "10"]);
     assert!(!run.status.success());

@@ -32,6 +32,8 @@ pub enum CollectError {
     Env(#[from] EnvError),
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    #[error("{env}: replaying the cached ARS run did not end on its medium checkpoint (iteration {iteration}); the policy cache is stale: delete it and collect again")]
+    ReplayDiverged { env: String, iteration: usize },
 }
 
 /// User-facing knobs of `collect`; everything else comes from the dataset id.
@@ -113,6 +115,9 @@ pub fn collect(
         manifest.dataset = dataset_id.to_string();
         manifest.env_id = format!("{}{DELAYED_SUFFIX}", manifest.env_id);
         manifest.reward_relabel = RewardRelabel::Delayed;
+        // The reward is delayed over an episode, so the episode is the trajectory: a maze
+        // split at goal switches would give every segment but the episode's last RTG 0.
+        manifest.trajectory_split = TrajectorySplit::Timeouts;
         return Ok((manifest, data));
     }
     if let Some(id) = LocomotionDatasetId::parse(dataset_id) {
@@ -134,10 +139,10 @@ pub fn collect(
     let manifest = manifest(
         dataset_id,
         dataset_id,
-        GeneratorInfo {
-            name: "maze2d-waypoint-planner".into(),
-            params: serde_json::to_value(&config).expect("config serialises"),
-        },
+        GeneratorInfo::current(
+            "maze2d-waypoint-planner",
+            serde_json::to_value(&config).expect("config serialises"),
+        ),
         options.seed,
         &data,
         TrajectorySplit::GoalSwitches,
@@ -193,10 +198,7 @@ fn collect_locomotion_dataset(
     let manifest = manifest(
         &id.id(),
         &id.base_env_id,
-        GeneratorInfo {
-            name: "ars-linear-policy".into(),
-            params,
-        },
+        GeneratorInfo::current("ars-linear-policy", params),
         options.seed,
         &data,
         TrajectorySplit::Timeouts,

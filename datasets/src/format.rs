@@ -17,6 +17,22 @@ use sha2::{Digest, Sha256};
 /// Version of the directory layout and manifest schema this crate writes and reads.
 pub const FORMAT_VERSION: u32 = 1;
 pub const DATA_FILE: &str = "data.npz";
+
+/// The behaviour generators this build knows and the version of each one's output. A
+/// generator's version is bumped whenever the same id, seed and options would give other data,
+/// so a directory written by an older generator is refused as stale instead of reused.
+///
+/// maze2d v2: D4RL's integer-qpos geometry, fly-through "reached" rule and gridcraft's tie
+/// order. Locomotion v2: Walker2d-v5 foot friction, fingerprinted policy cache.
+pub const GENERATORS: [(&str, u32); 2] = [("maze2d-waypoint-planner", 2), ("ars-linear-policy", 2)];
+
+/// The current version of a known generator, `None` for any other name.
+pub fn generator_version(name: &str) -> Option<u32> {
+    GENERATORS
+        .iter()
+        .find(|(known, _)| *known == name)
+        .map(|&(_, version)| version)
+}
 pub const MANIFEST_FILE: &str = "manifest.json";
 
 /// Errors from reading or writing a dataset; each names the file and the problem.
@@ -42,6 +58,13 @@ pub enum DatasetError {
         path: PathBuf,
         expected: String,
         actual: String,
+    },
+    #[error("{path}: written by generator `{generator}` version {found}, this build's is version {current}: the data is stale; regenerate it with `collect <id> --force`")]
+    StaleGenerator {
+        path: PathBuf,
+        generator: String,
+        found: u32,
+        current: u32,
     },
     #[error("{path}: not a valid npz archive: {message}")]
     Npz { path: PathBuf, message: String },
@@ -110,7 +133,22 @@ impl ReferenceScores {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GeneratorInfo {
     pub name: String,
+    /// Version of the generator's output (see [`GENERATORS`]); 0 in manifests written before
+    /// versions were recorded.
+    #[serde(default)]
+    pub version: u32,
     pub params: serde_json::Value,
+}
+
+impl GeneratorInfo {
+    /// A known generator at this build's version.
+    pub fn current(name: &str, params: serde_json::Value) -> Self {
+        Self {
+            name: name.to_string(),
+            version: generator_version(name).expect("a generator listed in GENERATORS"),
+            params,
+        }
+    }
 }
 
 /// Contents of `manifest.json`.
@@ -350,10 +388,20 @@ pub fn load_manifest(dir: &Path) -> Result<Manifest, DatasetError> {
             supported: FORMAT_VERSION,
         });
     }
-    serde_json::from_value(value).map_err(|e| DatasetError::Manifest {
-        path,
+    let manifest: Manifest = serde_json::from_value(value).map_err(|e| DatasetError::Manifest {
+        path: path.clone(),
         message: e.to_string(),
-    })
+    })?;
+    let generator = &manifest.generator;
+    match generator_version(&generator.name) {
+        Some(current) if current != generator.version => Err(DatasetError::StaleGenerator {
+            path,
+            generator: generator.name.clone(),
+            found: generator.version,
+            current,
+        }),
+        _ => Ok(manifest),
+    }
 }
 
 struct NpzReader<'a> {

@@ -19,5 +19,5 @@ pub use format::{
     load, load_manifest, save, Dataset, DatasetError, Manifest, ReferenceScores, TrajectorySplit,
     Transitions,
 };
-pub use reference::{normalized_score, reference_scores};
+pub use reference::{normalized_score, reference_scores, reference_scores_with_cache};
 pub use relabel::{relabel_delayed, RewardRelabel};

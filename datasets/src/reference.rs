@@ -2,13 +2,17 @@
 //! by qtbench's own policies on its own environments, as D4RL computed `infos.py`.
 
 use std::collections::HashMap;
+use std::path::Path;
 use std::sync::{Mutex, OnceLock};
 
 use qtbench_envs::{make, make_maze2d, Env, EnvError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::collect::{CollectError, DELAYED_SUFFIX};
 use crate::format::ReferenceScores;
+use crate::locomotion::collect::DEFAULT_POLICY_CACHE;
+use crate::locomotion::{behaviour_policies, ArsConfig, LocomotionDatasetId};
 use crate::maze2d::WaypointController;
 
 /// Episodes averaged for each reference mean by default.
@@ -86,7 +90,8 @@ pub fn maze2d_expert_return(env_id: &str, episodes: usize, seed: u64) -> Result<
     Ok(sum / episodes.max(1) as f64)
 }
 
-/// Computes the reference scores of an environment with `episodes` episodes per policy.
+/// Computes the reference scores of a maze2d environment with `episodes` episodes per policy
+/// (locomotion experts are ARS policies: see [`reference_scores`]).
 pub fn compute_reference_scores(
     env_id: &str,
     episodes: usize,
@@ -110,24 +115,45 @@ pub fn compute_reference_scores(
     })
 }
 
-/// The reference scores of an environment under the standard protocol
-/// ([`REFERENCE_EPISODES`] episodes from [`REFERENCE_SEED`]), computed once per process.
-pub fn reference_scores(env_id: &str) -> Result<ReferenceScores, EnvError> {
+/// The reference scores of an environment or dataset id under the standard protocol
+/// ([`REFERENCE_EPISODES`] episodes from [`REFERENCE_SEED`]).
+///
+/// maze2d ids run the random policy and the planner expert here (seconds, once per process).
+/// Locomotion ids (`hopper-like-v0` or a dataset id such as `hopper-like-medium-v0`) take them
+/// from the body's default ARS behaviour policies in [`DEFAULT_POLICY_CACHE`], training and
+/// caching those first if they are missing (minutes, as `collect` does). A `-delayed` id has
+/// its base id's scores: the delayed reward pays the same return at the episode's end.
+pub fn reference_scores(id: &str) -> Result<ReferenceScores, CollectError> {
+    reference_scores_with_cache(id, Path::new(DEFAULT_POLICY_CACHE))
+}
+
+/// [`reference_scores`] with the locomotion policy cache in `policy_cache`.
+pub fn reference_scores_with_cache(
+    id: &str,
+    policy_cache: &Path,
+) -> Result<ReferenceScores, CollectError> {
+    let base = id.strip_suffix(DELAYED_SUFFIX).unwrap_or(id);
+    let env_id = LocomotionDatasetId::parse(base).map_or(base.to_string(), |d| d.base_env_id);
+    if qtbench_envs::locomotion::task(&env_id).is_some() {
+        let config = ArsConfig::for_env(&env_id);
+        let policies = behaviour_policies(&env_id, &config, Some(policy_cache), 0, &mut |_| {})?;
+        return Ok(policies.reference);
+    }
     static CACHE: OnceLock<Mutex<HashMap<String, ReferenceScores>>> = OnceLock::new();
     let cache = CACHE.get_or_init(Default::default);
-    if let Some(scores) = cache.lock().expect("cache lock").get(env_id) {
+    if let Some(scores) = cache.lock().expect("cache lock").get(base) {
         return Ok(*scores);
     }
-    let scores = compute_reference_scores(env_id, REFERENCE_EPISODES, REFERENCE_SEED)?;
+    let scores = compute_reference_scores(base, REFERENCE_EPISODES, REFERENCE_SEED)?;
     cache
         .lock()
         .expect("cache lock")
-        .insert(env_id.to_string(), scores);
+        .insert(base.to_string(), scores);
     Ok(scores)
 }
 
 /// D4RL-style normalised score, 100·(R − random)/(expert − random), under the standard
 /// reference protocol.
-pub fn normalized_score(env_id: &str, episode_return: f64) -> Result<f64, EnvError> {
+pub fn normalized_score(env_id: &str, episode_return: f64) -> Result<f64, CollectError> {
     Ok(reference_scores(env_id)?.normalize(episode_return))
 }

@@ -32,6 +32,7 @@ fn manifest(n: usize) -> Manifest {
         env_id: "maze2d-umaze-v1".into(),
         generator: GeneratorInfo {
             name: "hand-made".into(),
+            version: 0,
             params: serde_json::json!({}),
         },
         seed: 0,
@@ -209,4 +210,133 @@ fn missing_files_and_bad_manifests_name_the_file() {
         load(dir.path()).unwrap_err(),
         DatasetError::Manifest { .. }
     ));
+}
+
+/// An npz holding `arrays` as given (name, npy bytes), with the manifest's sha256 updated.
+fn replace_npz(dir: &Path, arrays: Vec<(&str, Vec<u8>)>) {
+    use std::io::Write;
+    let mut zip = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+    let options =
+        zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
+    for (key, bytes) in arrays {
+        zip.start_file(format!("{key}.npy"), options).unwrap();
+        zip.write_all(&bytes).unwrap();
+    }
+    let bytes = zip.finish().unwrap().into_inner();
+    let sha = sha256_hex(&bytes);
+    fs::write(dir.join(DATA_FILE), bytes).unwrap();
+    rewrite_manifest(dir, |m| m["sha256"] = sha.into());
+}
+
+fn npy<T: npyz::AutoSerialize + Copy>(shape: &[u64], data: &[T]) -> Vec<u8> {
+    use npyz::WriterBuilder;
+    let mut bytes = Vec::new();
+    let mut writer = npyz::WriteOptions::<T>::new()
+        .default_dtype()
+        .shape(shape)
+        .writer(&mut bytes)
+        .begin_nd()
+        .unwrap();
+    writer.extend(data.iter().copied()).unwrap();
+    writer.finish().unwrap();
+    bytes
+}
+
+/// Every array of `data` as the writer stores it, keyed by name.
+fn arrays(data: &Transitions) -> Vec<(&'static str, Vec<u8>)> {
+    let n = data.len() as u64;
+    vec![
+        ("observations", npy(&[n, 4], &data.observations)),
+        ("actions", npy(&[n, 2], &data.actions)),
+        ("rewards", npy(&[n], &data.rewards)),
+        ("next_observations", npy(&[n, 4], &data.next_observations)),
+        ("terminals", npy(&[n], &data.terminals)),
+        ("timeouts", npy(&[n], &data.timeouts)),
+        ("goal_switches", npy(&[n], &data.goal_switches)),
+        ("infos/goal", npy(&[n, 2], &data.goals)),
+    ]
+}
+
+#[test]
+fn every_loader_error_is_raised_by_the_damage_it_names() {
+    let data = sample_transitions(12);
+    // The hand-built archive of unchanged arrays loads: the cases below differ only in the
+    // damage each one names.
+    let dir = tempfile::tempdir().unwrap();
+    saved(dir.path(), &data);
+    replace_npz(dir.path(), arrays(&data));
+    assert_eq!(load(dir.path()).unwrap().transitions, data);
+
+    // Rewards stored as float64.
+    let mut damaged = arrays(&data);
+    let rewards: Vec<f64> = data.rewards.iter().map(|&r| r as f64).collect();
+    damaged[2].1 = npy(&[12], &rewards);
+    replace_npz(dir.path(), damaged);
+    let err = load(dir.path()).unwrap_err();
+    assert!(
+        matches!(&err, DatasetError::Dtype { key, expected, found, .. }
+            if key == "rewards" && expected.contains("<f4") && found.contains("<f8")),
+        "{err}"
+    );
+
+    // No actions array.
+    let mut damaged = arrays(&data);
+    damaged.remove(1);
+    replace_npz(dir.path(), damaged);
+    let err = load(dir.path()).unwrap_err();
+    assert!(
+        matches!(&err, DatasetError::MissingArray { key, .. } if key == "actions"),
+        "{err}"
+    );
+    assert!(err.to_string().contains("data.npz"), "{err}");
+
+    // A non-finite behaviour goal.
+    let mut goals = data.clone();
+    goals.goals[2 * 6 + 1] = f32::NAN;
+    saved(dir.path(), &goals);
+    let err = load(dir.path()).unwrap_err();
+    assert!(
+        matches!(&err, DatasetError::NonFinite { key, row: 6, .. } if key == "infos/goal"),
+        "{err}"
+    );
+
+    // The manifest without its data file.
+    saved(dir.path(), &data);
+    fs::remove_file(dir.path().join(DATA_FILE)).unwrap();
+    let err = load(dir.path()).unwrap_err();
+    assert!(
+        matches!(&err, DatasetError::Io { path, .. } if path.ends_with(DATA_FILE)),
+        "{err}"
+    );
+}
+
+#[test]
+fn data_from_an_older_generator_is_refused_as_stale() {
+    use qtbench_datasets::format::generator_version;
+    let dir = tempfile::tempdir().unwrap();
+    let current = generator_version("maze2d-waypoint-planner").unwrap();
+    let mut m = manifest(10);
+    m.generator = GeneratorInfo::current("maze2d-waypoint-planner", serde_json::json!({}));
+    save(dir.path(), m, &sample_transitions(10)).unwrap();
+    assert!(load(dir.path()).is_ok());
+    // A manifest from before versions were recorded, and one from an older generator.
+    for edit in [None, Some(current - 1)] {
+        rewrite_manifest(dir.path(), |m| match edit {
+            None => {
+                m["generator"].as_object_mut().unwrap().remove("version");
+            }
+            Some(v) => m["generator"]["version"] = v.into(),
+        });
+        let err = load(dir.path()).unwrap_err();
+        assert!(
+            matches!(&err, DatasetError::StaleGenerator { found, current: c, .. }
+                if *found == edit.unwrap_or(0) && *c == current),
+            "{err}"
+        );
+        assert!(err.to_string().contains("collect"), "{err}");
+    }
+    // Generators this build does not know (hand-made data) carry no version to compare.
+    let other = tempfile::tempdir().unwrap();
+    saved(other.path(), &sample_transitions(10));
+    assert!(load(other.path()).is_ok());
 }

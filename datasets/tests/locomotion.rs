@@ -230,3 +230,139 @@ fn running_statistics_merge_like_one_pass() {
     // a = clip(W (s − μ)/σ): [(3−1)/2, −2·1 + 0.25] → [1, −1.75 → −1].
     assert_eq!(policy.act(&[3.0, 0.25]), vec![1.0, -1.0]);
 }
+
+#[test]
+fn a_policy_cache_from_other_physics_is_retrained_not_reused() {
+    use qtbench_datasets::locomotion::collect::policy_fingerprint;
+    use qtbench_datasets::locomotion::{behaviour_policies, BehaviourPolicies};
+    let dir = tempfile::tempdir().unwrap();
+    let config = ArsConfig {
+        iterations: 2,
+        eval_every: 2,
+        eval_episodes: 2,
+        ..short_config()
+    };
+    let env = "hopper-like-v0";
+    let path = qtbench_datasets::locomotion::collect::cache_path(dir.path(), env, &config);
+    let trained = behaviour_policies(env, &config, Some(dir.path()), 2, &mut |_| {}).unwrap();
+    assert_eq!(trained.fingerprint, policy_fingerprint(env));
+    assert_ne!(
+        policy_fingerprint(env),
+        policy_fingerprint("walker2d-like-v0")
+    );
+    // Mark the cached file: a reuse returns the mark, a retrain the real scores.
+    let mark = |fingerprint: &str| {
+        let mut cached: BehaviourPolicies =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        cached.reference.expert = -12345.0;
+        cached.fingerprint = fingerprint.to_string();
+        std::fs::write(&path, serde_json::to_string(&cached).unwrap()).unwrap();
+    };
+    mark(&trained.fingerprint);
+    let reused = behaviour_policies(env, &config, Some(dir.path()), 2, &mut |_| {}).unwrap();
+    assert_eq!(
+        reused.reference.expert, -12345.0,
+        "same fingerprint: reused"
+    );
+    for stale in ["another body or crate version", ""] {
+        mark(stale);
+        let again = behaviour_policies(env, &config, Some(dir.path()), 2, &mut |_| {}).unwrap();
+        // Retrained (the run's wall time aside, the same deterministic result).
+        let same = |p: &BehaviourPolicies| {
+            (
+                p.run.checkpoints.clone(),
+                p.reference,
+                p.fingerprint.clone(),
+            )
+        };
+        assert_eq!(
+            same(&again),
+            same(&trained),
+            "fingerprint {stale:?}: retrained"
+        );
+        let on_disk: BehaviourPolicies =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        assert_eq!(same(&on_disk), same(&trained), "and the cache replaced");
+    }
+}
+
+#[test]
+fn reference_scores_cover_locomotion_and_delayed_ids() {
+    use qtbench_datasets::locomotion::collect::{cache_path, policy_fingerprint};
+    use qtbench_datasets::locomotion::BehaviourPolicies;
+    use qtbench_datasets::{reference_scores, reference_scores_with_cache, ReferenceScores};
+    // The default policies take minutes to train; a cache entry for the default config with a
+    // short run inside stands in for them (reference_scores only reads its scores).
+    let dir = tempfile::tempdir().unwrap();
+    let env = "walker2d-like-v0";
+    let default = ArsConfig::for_env(env);
+    let mut run = train_ars(env, &short_config(), 2, Some(1), None, &mut |_| {}).unwrap();
+    run.env_id = env.to_string();
+    run.config = default.clone();
+    let reference = ReferenceScores {
+        random: 1.5,
+        expert: 801.5,
+        episodes: 200,
+        seed: 1,
+    };
+    let path = cache_path(dir.path(), env, &default);
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    let policies = BehaviourPolicies {
+        run,
+        reference,
+        fingerprint: policy_fingerprint(env),
+    };
+    std::fs::write(&path, serde_json::to_string(&policies).unwrap()).unwrap();
+    for id in [
+        "walker2d-like-v0",
+        "walker2d-like-v0-delayed",
+        "walker2d-like-medium-replay-v0",
+        "walker2d-like-medium-replay-v0-delayed",
+    ] {
+        let scores = reference_scores_with_cache(id, dir.path()).unwrap();
+        assert_eq!(scores, reference, "{id}");
+        assert!((scores.normalize(401.5) - 50.0).abs() < 1e-9);
+    }
+    // A delayed maze id has its dense twin's scores, and normalised scores work for both.
+    let dense = reference_scores("maze2d-open-v0").unwrap();
+    assert_eq!(reference_scores("maze2d-open-v0-delayed").unwrap(), dense);
+    let half = (dense.random + dense.expert) / 2.0;
+    let normalized = qtbench_datasets::normalized_score("maze2d-open-v0-delayed", half).unwrap();
+    assert!((normalized - 50.0).abs() < 1e-9, "{normalized}");
+    assert!(reference_scores("nowhere-like-v0").is_err());
+}
+
+#[test]
+fn medium_replay_retraces_the_cached_run_to_its_medium_policy() {
+    use qtbench_datasets::locomotion::LocomotionCollectConfig;
+    use qtbench_datasets::locomotion::{behaviour_policies, collect_locomotion};
+    let dir = tempfile::tempdir().unwrap();
+    let id = LocomotionDatasetId::parse("hopper-like-medium-replay-v0").unwrap();
+    let mut config = LocomotionCollectConfig::new(&id, 0);
+    config.ars = ArsConfig {
+        iterations: 10,
+        eval_every: 2,
+        eval_episodes: 2,
+        ..short_config()
+    };
+    config.transitions = 5_000;
+    let mut policies = behaviour_policies(
+        &id.base_env_id,
+        &config.ars,
+        Some(dir.path()),
+        2,
+        &mut |_| {},
+    )
+    .unwrap();
+    let medium = policies.medium_index(config.medium_fraction);
+    assert!(medium > 0, "a medium checkpoint past the zero policy");
+    let data = collect_locomotion(&id, &config, &policies, 2, &mut |_| {}).unwrap();
+    assert!(!data.is_empty());
+    // A cache whose medium policy is not where the replay ends is refused.
+    policies.run.checkpoints[medium].policy.weights[0] += 1.0;
+    let err = collect_locomotion(&id, &config, &policies, 2, &mut |_| {}).unwrap_err();
+    assert!(
+        matches!(err, qtbench_datasets::CollectError::ReplayDiverged { .. }),
+        "{err}"
+    );
+}

@@ -49,7 +49,7 @@ struct Args {
     #[arg(long, default_value_t = 20_000)]
     record_steps: usize,
     /// Where trained behaviour policies (ARS runs and reference scores) are cached.
-    #[arg(long, default_value = "data/policies")]
+    #[arg(long, default_value = qtbench_datasets::locomotion::collect::DEFAULT_POLICY_CACHE)]
     policy_cache: PathBuf,
     /// ARS iterations for a locomotion behaviour policy [default: hopper 200, walker2d 300,
     /// halfcheetah 300].

@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use super::ars::{evaluate, train_ars, ArsConfig, ArsProgress, ArsRun};
 use super::levels::{Level, LocomotionDatasetId};
 use super::policy::LinearPolicy;
+use crate::collect::CollectError;
 use crate::format::{write_atomic, DatasetError, ReferenceScores, Transitions};
 use crate::reference::{random_policy_return, REFERENCE_EPISODES, REFERENCE_SEED};
 
@@ -49,6 +50,26 @@ pub struct BehaviourPolicies {
     pub run: ArsRun,
     /// Random: uniform actions; expert: the final ARS policy without noise.
     pub reference: ReferenceScores,
+    /// [`policy_fingerprint`] of what produced the run; a cache entry under another one (or
+    /// none, from before fingerprints) is retrained.
+    #[serde(default)]
+    pub fingerprint: String,
+}
+
+/// What a cached ARS run depends on beyond its config: the crate version, the generator's
+/// version and every body and physics parameter of the task (their exact `Debug` text).
+pub fn policy_fingerprint(env_id: &str) -> String {
+    let task = qtbench_envs::locomotion::task(env_id)
+        .map_or_else(|| format!("unknown task {env_id}"), |t| format!("{t:?}"));
+    let generator = "ars-linear-policy";
+    let version = crate::format::generator_version(generator).unwrap_or(0);
+    crate::format::sha256_hex(
+        format!(
+            "qtbench-datasets {}; {generator} v{version}; {task}",
+            env!("CARGO_PKG_VERSION")
+        )
+        .as_bytes(),
+    )
 }
 
 impl BehaviourPolicies {
@@ -68,6 +89,9 @@ impl BehaviourPolicies {
     }
 }
 
+/// The policy cache `collect` and [`crate::reference_scores`] use unless told otherwise.
+pub const DEFAULT_POLICY_CACHE: &str = "data/policies";
+
 /// Where a run's policies are cached: `<dir>/<env>/ars-seed<seed>.json`.
 pub fn cache_path(dir: &Path, env_id: &str, config: &ArsConfig) -> PathBuf {
     dir.join(env_id)
@@ -82,15 +106,20 @@ pub fn behaviour_policies(
     cache_dir: Option<&Path>,
     threads: usize,
     progress: &mut dyn FnMut(&ArsProgress),
-) -> Result<BehaviourPolicies, crate::collect::CollectError> {
+) -> Result<BehaviourPolicies, CollectError> {
     let path = cache_dir.map(|d| cache_path(d, env_id, config));
+    let fingerprint = policy_fingerprint(env_id);
     if let Some(path) = &path {
         if let Ok(text) = std::fs::read_to_string(path) {
             match serde_json::from_str::<BehaviourPolicies>(&text) {
-                Ok(cached) if cached.run.config == *config && cached.run.env_id == env_id => {
+                Ok(cached)
+                    if cached.run.config == *config
+                        && cached.run.env_id == env_id
+                        && cached.fingerprint == fingerprint =>
+                {
                     return Ok(cached)
                 }
-                // A different configuration or a damaged file: retrain and replace it.
+                // Another configuration, other physics, or a damaged file: retrain, replace.
                 _ => {}
             }
         }
@@ -112,6 +141,7 @@ pub fn behaviour_policies(
             episodes: REFERENCE_EPISODES,
             seed: REFERENCE_SEED,
         },
+        fingerprint,
     };
     if let Some(path) = &path {
         let parent = path.parent().expect("cache path has a parent");
@@ -185,7 +215,7 @@ pub fn collect_locomotion(
     policies: &BehaviourPolicies,
     threads: usize,
     progress: &mut dyn FnMut(usize),
-) -> Result<Transitions, EnvError> {
+) -> Result<Transitions, CollectError> {
     let mut env = make(&id.base_env_id)?;
     let mut data = Transitions::new(env.observation_dim(), env.action_space().dim());
     let n = config.transitions;
@@ -240,7 +270,7 @@ pub fn collect_locomotion(
                 }
                 index += 1;
             };
-            train_ars(
+            let replay = train_ars(
                 &id.base_env_id,
                 &policies.run.config,
                 threads,
@@ -248,6 +278,15 @@ pub fn collect_locomotion(
                 Some(&mut keep),
                 &mut |_| {},
             )?;
+            // The replay must retrace the cached run exactly, or the data would be another
+            // run's history than the medium policy it claims to lead to.
+            let end = replay.last();
+            if end.iteration != medium.iteration || end.policy != medium.policy {
+                return Err(CollectError::ReplayDiverged {
+                    env: id.base_env_id.clone(),
+                    iteration: medium.iteration,
+                });
+            }
         }
     }
     Ok(data)
