@@ -24,13 +24,29 @@ fn locomotion_target_fractions(body: &str) -> &'static [f32] {
     }
 }
 
+/// η of every delayed-reward (sparse) dataset: the paper's Table 5 sparse QT numbers are the
+/// η = 0.01 column of its Table 10 (walker2d-medium-replay sparse: 78.5 at η 0.01, 8.5 at 2).
+pub const SPARSE_REWARD_ETA: f64 = 0.01;
+
 /// Paper values for the dataset of `manifest`:
-/// - maze2d: η 5/5/4, grad norm 20/9/9 for umaze/medium/large, 0.01/9 for open; RTG scale
-///   10, targets 300…20.
+/// - maze2d: η 5/5/4, grad norm 20/9/9 for umaze/medium/large, 0.01/9 for open (Table 9);
+///   RTG scale 10, targets 300…20 (the official code).
 /// - locomotion: Table 9's η / grad norm by body and level (random datasets, absent from the
 ///   paper, take the medium values); RTG scale 1000, targets scaled to the manifest's expert
 ///   reference return.
+/// - delayed-reward data: η [`SPARSE_REWARD_ETA`] (Table 10), Table 9's grad norm.
 pub fn task_hyperparameters(manifest: &Manifest) -> TaskHyperparameters {
+    let hyper = dense_task_hyperparameters(manifest);
+    if hyper.delayed_reward {
+        return TaskHyperparameters {
+            eta: SPARSE_REWARD_ETA,
+            ..hyper
+        };
+    }
+    hyper
+}
+
+fn dense_task_hyperparameters(manifest: &Manifest) -> TaskHyperparameters {
     let dataset = manifest.dataset.as_str();
     let delayed_reward =
         manifest.reward_relabel == RewardRelabel::Delayed || manifest.env_id.ends_with("-delayed");

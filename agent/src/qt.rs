@@ -13,6 +13,7 @@
 
 use burn::config::Config;
 use burn::module::Module;
+use burn::optim::decay::WeightDecayConfig;
 use burn::optim::{AdamConfig, AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 use rand::{Rng, SeedableRng};
@@ -25,7 +26,7 @@ use crate::ctp::{Ctp, CtpConfig, CtpOutput};
 use crate::dropout::DropoutRng;
 use crate::grad_clip::clip_global_norm;
 use crate::grad_sum::sum_gradients;
-use crate::sampler::WindowBatch;
+use crate::sampler::{SamplerConfig, WindowBatch};
 use crate::soft_update::soft_update;
 use crate::targets::{bellman_targets, TargetKind};
 
@@ -91,11 +92,28 @@ pub struct QtConfig {
     // --- optimisation ---
     #[config(default = 256)]
     pub batch_size: usize,
-    /// Adam(W) learning rate of both networks, cosine-decayed to 0 over `steps`.
+    /// Peak learning rate of both networks (see `warmup_steps` and `lr_decay`).
     #[config(default = 3e-4)]
     pub learning_rate: f64,
+    /// The policy's weight decay: coupled L2 in Adam (`torch.optim.Adam(weight_decay=1e-4)`,
+    /// the official QT code), or decoupled with `decoupled_weight_decay` (AdamW, DT).
     #[config(default = 1e-4)]
     pub actor_weight_decay: f64,
+    /// AdamW's decoupled decay instead of Adam's L2 penalty for the policy.
+    #[config(default = false)]
+    pub decoupled_weight_decay: bool,
+    /// Adam's ε for every optimiser: PyTorch's 1e-8 (burn's own default is 1e-5).
+    #[config(default = 1e-8)]
+    pub adam_epsilon: f64,
+    /// Linear warm-up from lr/`warmup_steps` to lr over the first steps (DT: 10k); 0: none.
+    #[config(default = 0)]
+    pub warmup_steps: usize,
+    /// Cosine decay of the learning rate to 0 over `steps` (after the warm-up). The official
+    /// QT code steps a cosine once per 1000-step iteration and stops while the rate is still
+    /// well above 0; qtbench anneals over the whole run, a documented departure. Off: the
+    /// rate stays at its peak (DT).
+    #[config(default = true)]
+    pub lr_decay: bool,
     /// The policy update runs on this many slices of each batch, each with its own copy of
     /// the policy and autodiff graph, whose gradients are summed into one step: the batch's
     /// gradient up to summation order. Slices run side by side on several threads and are
@@ -186,6 +204,17 @@ impl QtConfig {
             .normalized()
     }
 
+    /// The windows this configuration trains on: its K, RTG scale and timestep table, and in
+    /// delayed-reward data every episode end (time limit too) as the end of the reward.
+    pub fn sampler_config(&self) -> SamplerConfig {
+        SamplerConfig {
+            context: self.context,
+            rtg_scale: self.rtg_scale,
+            max_timestep: self.max_timestep,
+            timeouts_are_terminal: self.delayed_reward,
+        }
+    }
+
     /// Whether the critics are trained at all.
     pub fn uses_critic(&self) -> bool {
         self.train_with_q || self.infer_with_q
@@ -209,12 +238,44 @@ impl QtConfig {
             .with_hidden_layers(self.critic_layers)
     }
 
-    /// Cosine-decayed learning rate at `step`.
+    /// Learning rate at `step`: linear warm-up (DT's `min((step + 1) / warmup, 1)`), then the
+    /// cosine decay to 0 over `steps` when `lr_decay` is on.
     pub fn learning_rate_at(&self, step: usize) -> f64 {
-        let progress = (step as f64 / self.steps.max(1) as f64).min(1.0);
-        0.5 * self.learning_rate * (1.0 + (std::f64::consts::PI * progress).cos())
+        let warmup = if self.warmup_steps > 0 {
+            ((step + 1) as f64 / self.warmup_steps as f64).min(1.0)
+        } else {
+            1.0
+        };
+        let decay = if self.lr_decay {
+            let progress = (step as f64 / self.steps.max(1) as f64).min(1.0);
+            0.5 * (1.0 + (std::f64::consts::PI * progress).cos())
+        } else {
+            1.0
+        };
+        self.learning_rate * warmup * decay
+    }
+
+    /// The Decision Transformer paper's optimisation (kzl/decision-transformer, which trains
+    /// its BC baseline the same way): AdamW lr 1e-4, weight decay 1e-4, gradient-norm clip
+    /// 0.25, a linear warm-up then a constant rate. The warm-up is DT's 10k steps of its 100k,
+    /// kept at that tenth of the run when the run is shorter. QT keeps its own settings.
+    pub fn with_baseline_optimisation(self) -> Self {
+        if self.method == Method::Qt {
+            return self;
+        }
+        let warmup = DT_WARMUP_STEPS.min(self.steps * DT_WARMUP_STEPS / DT_TRAINING_STEPS);
+        self.with_learning_rate(1e-4)
+            .with_actor_weight_decay(1e-4)
+            .with_decoupled_weight_decay(true)
+            .with_grad_norm(0.25)
+            .with_warmup_steps(warmup.max(1))
+            .with_lr_decay(false)
     }
 }
+
+/// Decision Transformer's warm-up and run length (10 iterations of 10k steps).
+const DT_WARMUP_STEPS: usize = 10_000;
+const DT_TRAINING_STEPS: usize = 100_000;
 
 /// What one training step measured.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
@@ -435,6 +496,23 @@ pub struct QtTrainer {
     action_dim: usize,
 }
 
+/// The policy's optimiser: Adam with coupled L2 decay (official QT) or AdamW (DT).
+fn actor_optimizer(config: &QtConfig) -> ModuleOptimizer {
+    let epsilon = config.adam_epsilon as f32;
+    let decay = config.actor_weight_decay as f32;
+    if config.decoupled_weight_decay {
+        AdamWConfig::new()
+            .with_epsilon(epsilon)
+            .with_weight_decay(decay)
+            .init()
+    } else {
+        AdamConfig::new()
+            .with_epsilon(epsilon)
+            .with_weight_decay((decay > 0.0).then(|| WeightDecayConfig::new(decay)))
+            .init()
+    }
+}
+
 impl QtTrainer {
     /// Fresh networks on `device` (a plain device; autodiff is added here), seeded by
     /// `config.seed`.
@@ -449,10 +527,10 @@ impl QtTrainer {
             critic_target: critic.valid(),
             policy,
             critic,
-            actor_optim: AdamWConfig::new()
-                .with_weight_decay(config.actor_weight_decay as f32)
+            actor_optim: actor_optimizer(&config),
+            critic_optim: AdamConfig::new()
+                .with_epsilon(config.adam_epsilon as f32)
                 .init(),
-            critic_optim: AdamConfig::new().init(),
             config,
             device,
             step: 0,

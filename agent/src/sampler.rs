@@ -116,8 +116,10 @@ pub struct SamplerConfig {
     pub rtg_scale: f32,
     /// Largest timestep the policy's embedding table holds; later steps are clamped.
     pub max_timestep: usize,
-    /// Treat a time-limit cut as terminal (no bootstrap). Off by default: the state after a
-    /// timeout is not terminal.
+    /// Treat a time-limit cut as terminal (no bootstrap, and the step's reward is the target's
+    /// last term). Off for dense rewards: the state after a timeout is not terminal. On for
+    /// delayed-reward data, where the episode's whole return sits on its last step, timeout or
+    /// not, and no reward follows it.
     pub timeouts_are_terminal: bool,
 }
 

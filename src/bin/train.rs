@@ -13,8 +13,7 @@ use qtbench_agent::checkpoint;
 use qtbench_agent::presets::task_hyperparameters;
 use qtbench_agent::targets::TargetKind;
 use qtbench_agent::{
-    evaluate, EvalConfig, EvalResult, Method, QtConfig, QtTrainer, SamplerConfig, Selection,
-    WindowSampler,
+    evaluate, EvalConfig, EvalResult, Method, QtConfig, QtTrainer, Selection, WindowSampler,
 };
 use qtbench_datasets::format::write_atomic;
 use serde::{Deserialize, Serialize};
@@ -44,6 +43,10 @@ struct Args {
     /// Dataset directory written by `collect` (e.g. data/maze2d-umaze-v1).
     #[arg(long)]
     dataset: PathBuf,
+    /// qt, dt or bc. DT and BC train as the Decision Transformer paper does: AdamW lr 1e-4,
+    /// weight decay 1e-4, grad-norm clip 0.25, linear warm-up over 10k steps (a tenth of the
+    /// run below 100k steps), then a constant rate. QT: the official code's Adam (coupled L2
+    /// 1e-4) at 3e-4, cosine-decayed to 0, grad-norm clip from the paper's Table 9.
     #[arg(long, default_value = "qt")]
     method: Method,
     #[arg(long, value_enum, default_value = "small")]
@@ -51,9 +54,11 @@ struct Args {
     /// Gradient steps [default: 50000 with --preset paper, 5000 with small].
     #[arg(long)]
     steps: Option<usize>,
-    /// η of the Q term [default: the paper's per-task value].
+    /// η of the Q term [default: the paper's Table 9 per-task value; 0.01 for delayed-reward
+    /// data, the paper's sparse-reward setting (Table 10)].
     #[arg(long)]
     eta: Option<f64>,
+    /// Global gradient-norm clip [default: QT Table 9 per task; DT and BC 0.25].
     #[arg(long)]
     grad_norm: Option<f64>,
     #[arg(long)]
@@ -131,6 +136,9 @@ fn config_from(args: &Args, manifest: &qtbench_datasets::Manifest) -> Result<QtC
     if let Some(v) = args.steps {
         config = config.with_steps(v);
     }
+    // DT and BC train as the Decision Transformer paper does (after the run length is known:
+    // the warm-up scales with it); the flags below still override.
+    config = config.with_baseline_optimisation();
     if let Some(v) = args.eta {
         if !(v.is_finite() && v >= 0.0) {
             bail!("--eta must be a finite non-negative number, got {v}");
@@ -257,16 +265,7 @@ fn run(args: Args) -> Result<()> {
         };
         (QtTrainer::new(config.clone(), s, a, &device), summary)
     };
-    let mut sampler = WindowSampler::new(
-        &dataset,
-        SamplerConfig {
-            context: config.context,
-            rtg_scale: config.rtg_scale,
-            max_timestep: config.max_timestep,
-            timeouts_are_terminal: false,
-        },
-        config.seed,
-    );
+    let mut sampler = WindowSampler::new(&dataset, config.sampler_config(), config.seed);
     let eval_config = EvalConfig {
         env_id: manifest.env_id.clone(),
         episodes: args.eval_episodes,

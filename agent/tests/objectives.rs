@@ -1,0 +1,394 @@
+//! The objectives as training really runs them: the actor step through `QtTrainer::train_step`,
+//! the critic's targets on the windows `train` samples, the per-task settings and schedules.
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
+use qtbench_agent::presets::{task_hyperparameters, SPARSE_REWARD_ETA};
+use qtbench_agent::qt::BatchTensors;
+use qtbench_agent::targets::{bellman_targets, TargetKind};
+use qtbench_agent::{Method, QtConfig, QtTrainer, WindowBatch, WindowSampler};
+use qtbench_datasets::format::{GeneratorInfo, Manifest, ReferenceScores, TrajectorySplit};
+use qtbench_datasets::{RewardRelabel, Transitions};
+
+/// Trajectories of `len` steps in a 3-D state space with reward `reward(traj, t)`; even ones
+/// end in a terminal state, odd ones at a time limit.
+fn trajectories(count: usize, len: usize, reward: impl Fn(usize, usize) -> f32) -> Transitions {
+    let mut data = Transitions::new(3, 2);
+    for traj in 0..count {
+        for t in 0..len {
+            let x = [
+                (traj as f32 * 0.3 + t as f32 * 0.1).sin(),
+                (t as f32 * 0.5).cos(),
+                traj as f32 / count as f32,
+            ];
+            data.observations.extend(x);
+            data.next_observations.extend(x);
+            data.actions
+                .extend([(0.8 * x[0]).tanh(), (0.5 * x[2] - 0.2 * x[1]).tanh()]);
+            data.rewards.push(reward(traj, t));
+            data.terminals.push(t + 1 == len && traj % 2 == 0);
+            data.timeouts.push(t + 1 == len && traj % 2 == 1);
+            data.goal_switches.push(false);
+        }
+    }
+    data
+}
+
+fn ranges(count: usize, len: usize) -> Vec<std::ops::Range<usize>> {
+    (0..count).map(|i| i * len..(i + 1) * len).collect()
+}
+
+fn tiny_qt() -> QtConfig {
+    QtConfig::cpu_small(Method::Qt)
+        .with_hidden(16)
+        .with_layers(1)
+        .with_critic_hidden(16)
+        .with_context(4)
+        .with_batch_size(16)
+        .with_micro_batches(1)
+        .with_dropout(0.0)
+        .with_steps(100)
+        .with_seed(11)
+        .normalized()
+}
+
+/// Masked mean of `q` `[B·K, 1]` over the batch's real steps.
+fn masked_mean(q: Tensor<2>, batch: &WindowBatch) -> f64 {
+    let values = q.into_data().try_to_vec::<f32>().unwrap();
+    let valid: f32 = batch.mask.iter().sum();
+    values
+        .iter()
+        .zip(&batch.mask)
+        .map(|(q, m)| (q * m) as f64)
+        .sum::<f64>()
+        / valid as f64
+}
+
+#[test]
+fn the_actor_step_climbs_the_critic_and_reports_the_normalised_q_term() {
+    let device = Device::flex();
+    let data = trajectories(20, 10, |traj, t| (traj % 3) as f32 + 0.1 * t as f32);
+    // A large η and a loose clip: the Q term decides where one step moves the policy.
+    let eta = 50.0;
+    let config = tiny_qt()
+        .with_eta(eta)
+        .with_grad_norm(1e9)
+        .with_learning_rate(1e-3)
+        .with_lr_decay(false);
+    let mut sampler =
+        WindowSampler::from_transitions(&data, ranges(20, 10), config.sampler_config(), 1);
+    let mut trainer = QtTrainer::new(config, 3, 2, &device);
+    let batch = sampler.sample(16);
+    let windows = BatchTensors::new(&batch, &device);
+    let [b, k, s] = windows.states.dims();
+    let before = windows.predict_with(&trainer.policy.valid());
+    let metrics = trainer.train_step(&batch);
+    // The actor step read the critics as they are after this step's critic update.
+    let critic = trainer.critic.valid();
+    let q_at = |actions: Tensor<3>| {
+        let (q1, q2) = critic.forward(
+            windows.states.clone().reshape([b * k, s]),
+            actions.reshape([b * k, 2]),
+        );
+        [
+            masked_mean(q1.clone(), &batch),
+            masked_mean(q2.clone(), &batch),
+            masked_mean(q1.abs(), &batch),
+            masked_mean(q2.abs(), &batch),
+        ]
+    };
+    let [q1, q2, abs1, abs2] = q_at(before.clone());
+    // (i, j) is a random order of the two critics: the reported numbers fit exactly one.
+    let orders = [(q1, abs2, 0usize), (q2, abs1, 1)];
+    let (qi, abs_qj, i) = orders
+        .into_iter()
+        .find(|(qi, _, _)| (qi - metrics.mean_q).abs() < 1e-4 * (1.0 + qi.abs()))
+        .unwrap_or_else(|| panic!("mean Q {} is neither Q1 {q1} nor Q2 {q2}", metrics.mean_q));
+    let q_term = -qi / abs_qj;
+    assert!(
+        (metrics.q_loss - q_term).abs() < 1e-4 * (1.0 + q_term.abs()),
+        "Q term {} vs −mean Q_i / mean|Q_j| = {q_term}",
+        metrics.q_loss
+    );
+    let with_eta = metrics.actor_loss - metrics.bc_loss;
+    assert!(
+        (with_eta - eta * q_term).abs() < 1e-3 * (1.0 + (eta * q_term).abs()),
+        "actor loss − L_DT = {with_eta}, η·Q term = {}",
+        eta * q_term
+    );
+    // One step moved the policy's actions up that critic's slope.
+    let after = windows.predict_with(&trainer.policy.valid());
+    let q_after = q_at(after.clone())[i];
+    assert!(
+        q_after > qi,
+        "Q_{} at the policy's actions: {qi} -> {q_after}",
+        i + 1
+    );
+    let moved: f32 = (after - before).abs().max().into_scalar();
+    assert!(moved > 1e-4, "the policy did not move ({moved})");
+}
+
+/// n-step targets of the windows that end each trajectory, bootstrapped from a constant.
+fn final_windows(config: &QtConfig, kind: TargetKind) -> (Vec<f32>, Vec<f32>, WindowBatch) {
+    let (count, len) = (2, 6);
+    // Delayed rewards: trajectory 0 (terminal) pays 8 at its end, trajectory 1 (time limit) 5.
+    let data = trajectories(count, len, |traj, t| match (traj, t + 1 == len) {
+        (0, true) => 8.0,
+        (1, true) => 5.0,
+        _ => 0.0,
+    });
+    let sampler =
+        WindowSampler::from_transitions(&data, ranges(count, len), config.sampler_config(), 0);
+    let k = config.context;
+    let batch = sampler.windows(&[(0, len - k), (1, len - k)]);
+    let device = Device::flex();
+    let t2 = |v: &[f32]| Tensor::<2>::from_data(TensorData::new(v.to_vec(), [2, k]), &device);
+    let bootstrap =
+        Tensor::<2>::from_data(TensorData::new(vec![1000.0f32; 2 * k], [2, k]), &device);
+    let (targets, weights) = bellman_targets(
+        kind,
+        config.discount,
+        t2(&batch.rewards),
+        t2(&batch.dones),
+        t2(&batch.mask),
+        bootstrap,
+    );
+    (
+        targets.into_data().try_to_vec().unwrap(),
+        weights.into_data().try_to_vec().unwrap(),
+        batch,
+    )
+}
+
+#[test]
+fn delayed_windows_ending_at_a_timeout_or_a_terminal_both_learn_the_final_reward() {
+    let delayed = tiny_qt().with_delayed_reward(true);
+    let k = delayed.context;
+    let gamma = delayed.discount;
+    let (targets, weights, batch) = final_windows(&delayed, TargetKind::NStep);
+    for (row, r_last) in [(0usize, 8.0f32), (1, 5.0)] {
+        assert_eq!(
+            batch.dones[row * k + k - 1],
+            1.0,
+            "row {row}: the episode's end is its reward's end"
+        );
+        for t in 0..k {
+            let want = gamma.powi((k - 1 - t) as i32) * r_last;
+            let got = targets[row * k + t];
+            assert!(
+                (got - want).abs() < 1e-4,
+                "row {row} position {t}: {got} vs {want}"
+            );
+            assert_eq!(
+                weights[row * k + t],
+                1.0,
+                "row {row} position {t} is trained"
+            );
+        }
+    }
+    // Dense data: a time limit is no terminal, so that window bootstraps past its end.
+    let dense = tiny_qt();
+    let (targets, weights, _) = final_windows(&dense, TargetKind::NStep);
+    assert!(targets[k..].iter().all(|&y| y > 500.0), "{targets:?}");
+    assert_eq!(weights[2 * k - 1], 0.0);
+    assert_eq!(
+        weights[k - 1],
+        1.0,
+        "the terminal's reward is still learned"
+    );
+    // The official target never trains the last position and drops r_L there.
+    let (targets, weights, _) = final_windows(&delayed, TargetKind::NStepOfficial);
+    assert_eq!(weights[k - 1], 0.0);
+    assert_eq!(weights[2 * k - 1], 0.0);
+    assert!(targets.iter().all(|&y| y == 0.0), "{targets:?}");
+}
+
+fn manifest(dataset: &str, delayed: bool, expert: f64) -> Manifest {
+    let env_id = if delayed {
+        format!("{dataset}-delayed")
+    } else {
+        dataset.to_string()
+    };
+    Manifest {
+        format_version: qtbench_datasets::format::FORMAT_VERSION,
+        dataset: env_id.clone(),
+        env_id,
+        generator: GeneratorInfo::current("maze2d-waypoint-planner", serde_json::json!({})),
+        seed: 0,
+        transitions: 1,
+        observation_dim: 4,
+        action_dim: 2,
+        episodes: 1,
+        goal_segments: 1,
+        trajectory_split: TrajectorySplit::Timeouts,
+        reference_scores: ReferenceScores {
+            random: 0.0,
+            expert,
+            episodes: 1,
+            seed: 0,
+        },
+        reward_relabel: if delayed {
+            RewardRelabel::Delayed
+        } else {
+            RewardRelabel::None
+        },
+        data_file: String::new(),
+        sha256: String::new(),
+        created_by: "test".into(),
+    }
+}
+
+#[test]
+fn task_hyperparameters_follow_tables_9_and_10() {
+    // (dataset, dense η, grad norm, RTG scale, first RTG target at expert return 1000)
+    let cases = [
+        ("maze2d-open-v0", 0.01, 9.0, 10.0, 300.0),
+        ("maze2d-umaze-v1", 5.0, 20.0, 10.0, 300.0),
+        ("maze2d-medium-dense-v1", 5.0, 9.0, 10.0, 300.0),
+        ("maze2d-large-v1", 4.0, 9.0, 10.0, 300.0),
+        ("hopper-like-medium-v0", 1.0, 9.0, 1000.0, 1110.0),
+        ("hopper-like-medium-replay-v0", 3.0, 9.0, 1000.0, 1110.0),
+        (
+            "halfcheetah-like-medium-replay-v0",
+            5.0,
+            15.0,
+            1000.0,
+            990.0,
+        ),
+        (
+            "halfcheetah-like-medium-expert-v0",
+            2.5,
+            15.0,
+            1000.0,
+            990.0,
+        ),
+        ("walker2d-like-medium-v0", 2.0, 5.0, 1000.0, 1090.0),
+        ("walker2d-like-medium-replay-v0", 2.0, 5.0, 1000.0, 1090.0),
+    ];
+    for (dataset, eta, grad_norm, scale, first_target) in cases {
+        for delayed in [false, true] {
+            let hyper = task_hyperparameters(&manifest(dataset, delayed, 1000.0));
+            let want_eta = if delayed { SPARSE_REWARD_ETA } else { eta };
+            assert_eq!(hyper.eta, want_eta, "{dataset} delayed {delayed}");
+            assert_eq!(hyper.grad_norm, grad_norm, "{dataset}");
+            assert_eq!(hyper.rtg_scale, scale, "{dataset}");
+            assert!(
+                (hyper.rtg_targets[0] - first_target).abs() < 1e-3,
+                "{dataset}: {:?}",
+                hyper.rtg_targets
+            );
+            assert_eq!(hyper.delayed_reward, delayed, "{dataset}");
+        }
+    }
+    assert_eq!(SPARSE_REWARD_ETA, 0.01);
+}
+
+#[test]
+fn learning_rate_schedules_and_optimisers_per_method() {
+    // QT: cosine from 3e-4 to 0 over the run, Adam with coupled L2 decay, ε 1e-8.
+    let qt = QtConfig::cpu_small(Method::Qt).with_steps(1000);
+    assert!(!qt.decoupled_weight_decay);
+    assert_eq!(qt.adam_epsilon, 1e-8);
+    assert!((qt.learning_rate_at(0) - 3e-4).abs() < 1e-12);
+    assert!((qt.learning_rate_at(500) - 1.5e-4).abs() < 1e-12);
+    assert!((qt.learning_rate_at(250) - 1.5e-4 * (1.0 + 0.5f64.sqrt())).abs() < 1e-12);
+    assert!(qt.learning_rate_at(1000).abs() < 1e-15);
+    assert_eq!(
+        qt.clone().with_baseline_optimisation(),
+        qt,
+        "QT keeps its settings"
+    );
+    // DT and BC: the Decision Transformer paper's AdamW 1e-4, clip 0.25, warm-up then constant;
+    // the 10k-step warm-up is a tenth of the run below DT's 100k steps.
+    for method in [Method::Dt, Method::Bc] {
+        let short = QtConfig::cpu_small(method)
+            .with_steps(5000)
+            .with_baseline_optimisation();
+        assert!(short.decoupled_weight_decay && !short.lr_decay);
+        assert_eq!((short.grad_norm, short.actor_weight_decay), (0.25, 1e-4));
+        assert_eq!(short.warmup_steps, 500);
+        assert!((short.learning_rate_at(0) - 1e-4 / 500.0).abs() < 1e-15);
+        assert!((short.learning_rate_at(249) - 0.5e-4).abs() < 1e-15);
+        assert!((short.learning_rate_at(499) - 1e-4).abs() < 1e-15);
+        assert!((short.learning_rate_at(4999) - 1e-4).abs() < 1e-15);
+        let long = QtConfig::cpu_small(method)
+            .with_steps(300_000)
+            .with_baseline_optimisation();
+        assert_eq!(long.warmup_steps, 10_000);
+    }
+}
+
+#[test]
+fn the_ema_policy_follows_from_its_start_every_period() {
+    let device = Device::flex();
+    let data = trajectories(10, 8, |_, t| t as f32);
+    let config = tiny_qt().with_ema_start(3).with_ema_every(2);
+    let mut sampler =
+        WindowSampler::from_transitions(&data, ranges(10, 8), config.sampler_config(), 2);
+    let mut trainer = QtTrainer::new(config, 3, 2, &device);
+    let probe = sampler.sample(4);
+    let windows = BatchTensors::new(&probe, &device);
+    let ema_actions = |trainer: &QtTrainer| -> Vec<f32> {
+        windows
+            .predict_with(&trainer.ema_policy)
+            .into_data()
+            .try_to_vec()
+            .unwrap()
+    };
+    let mut previous = ema_actions(&trainer);
+    // Steps 0..=8: the EMA moves at steps 4, 6 and 8 (from step 3 on, every second step).
+    for step in 0..=8usize {
+        trainer.train_step(&sampler.sample(16));
+        let now = ema_actions(&trainer);
+        let moved = now != previous;
+        assert_eq!(moved, step >= 3 && step % 2 == 0, "step {step}");
+        previous = now;
+    }
+}
+
+#[test]
+fn delayed_maze_returns_to_go_through_the_sampler_equal_hand_sums() {
+    use qtbench_datasets::{collect, CollectOptions, Dataset};
+    let options = CollectOptions {
+        transitions: Some(1_500),
+        seed: 3,
+        ..Default::default()
+    };
+    let (manifest, transitions) =
+        collect("maze2d-umaze-dense-v1-delayed", &options, &mut |_| {}).unwrap();
+    let dataset = Dataset {
+        manifest,
+        transitions,
+        dir: std::path::PathBuf::new(),
+    };
+    let mut config = tiny_qt().with_delayed_reward(true);
+    config.rtg_scale = 10.0;
+    let sampler = WindowSampler::new(&dataset, config.sampler_config(), 0);
+    let data = &dataset.transitions;
+    // One trajectory per 300-step episode, not per goal segment.
+    let episodes = sampler.trajectories().to_vec();
+    assert_eq!(episodes.len(), 5);
+    for (i, range) in episodes.iter().enumerate() {
+        assert_eq!(range.len(), 300);
+        let episode_return: f64 = data.rewards[range.clone()].iter().map(|&r| r as f64).sum();
+        assert!(episode_return > 0.0);
+        for t in range.clone() {
+            let hand: f64 = data.rewards[t..range.end].iter().map(|&r| r as f64).sum();
+            // Delayed: every step of the episode sees the episode's whole return ahead of it.
+            assert!((hand - episode_return).abs() < 1e-9);
+            let rtg = sampler.returns_to_go()[t] as f64;
+            assert!(
+                (rtg - hand).abs() < 1e-3 * (1.0 + hand),
+                "episode {i} step {t}: {rtg} vs {hand}"
+            );
+        }
+        // And a window ending the episode scales it and marks the end of the reward.
+        let k = config.context;
+        let w = sampler.windows(&[(i, range.len() - k)]);
+        assert!(
+            (w.returns_to_go[0] as f64 - episode_return / 10.0).abs()
+                < 1e-4 * (1.0 + episode_return)
+        );
+        assert_eq!(w.dones[k - 1], 1.0);
+    }
+}
