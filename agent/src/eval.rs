@@ -256,3 +256,27 @@ fn select(q: &[f32], selection: Selection, rng: &mut impl Rng) -> usize {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn argmax_takes_the_highest_q_and_softmax_samples_in_proportion_to_exp_q() {
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        assert_eq!(
+            select(&[0.5, 2.0, -1.0, 1.9], Selection::Argmax, &mut rng),
+            1
+        );
+        assert_eq!(select(&[-3.0, -2.0, -5.0], Selection::Argmax, &mut rng), 1);
+        // exp(q − max) weights: ln 3 apart, so the second is picked 3 times as often.
+        let q = [0.0, 3.0f32.ln(), f32::NEG_INFINITY];
+        let mut counts = [0usize; 3];
+        for _ in 0..20_000 {
+            counts[select(&q, Selection::Softmax, &mut rng)] += 1;
+        }
+        assert_eq!(counts[2], 0);
+        let ratio = counts[1] as f64 / counts[0] as f64;
+        assert!((ratio - 3.0).abs() < 0.2, "{counts:?}");
+    }
+}

@@ -70,3 +70,159 @@ fn batched_episodes_match_episodes_run_alone() {
         );
     }
 }
+
+/// An untrained policy and critic on umaze, with the evaluation protocol of `selection`.
+fn umaze_setup(
+    device: &Device,
+) -> (
+    qtbench_agent::ctp::Ctp,
+    qtbench_agent::critic::TwinCritic,
+    StateNormalizer,
+    ReferenceScores,
+    EvalConfig,
+) {
+    device.seed(5);
+    let (s, a) = (4, 2);
+    let policy = CtpConfig::new(s, a)
+        .with_hidden(16)
+        .with_layers(1)
+        .with_heads(1)
+        .with_context(3)
+        .init(device);
+    let critic = CriticConfig::new(s, a).with_hidden(16).init(device);
+    let normalizer = StateNormalizer {
+        mean: vec![2.0, 2.0, 0.0, 0.0],
+        std: vec![1.0, 1.0, 1.0, 1.0],
+    };
+    let reference = ReferenceScores {
+        random: 0.0,
+        expert: 100.0,
+        episodes: 1,
+        seed: 0,
+    };
+    let config = EvalConfig {
+        env_id: "maze2d-umaze-dense-v1".into(),
+        episodes: 2,
+        seed: 4,
+        context: 3,
+        max_timestep: 1000,
+        // Far-apart candidates, so the policy proposes clearly different actions.
+        rtg_targets: vec![3000.0, -3000.0, 0.0],
+        rtg_scale: 10.0,
+        selection: Selection::Argmax,
+        delayed_reward: false,
+    };
+    (policy, critic, normalizer, reference, config)
+}
+
+#[test]
+fn evaluation_takes_the_candidate_with_the_highest_min_q() {
+    use burn::tensor::{Bool, Int, Tensor, TensorData};
+    use qtbench_envs::make;
+    let device = Device::default();
+    let (policy, critic, normalizer, reference, config) = umaze_setup(&device);
+    let mut first_states = Vec::new();
+    evaluate(
+        &policy,
+        Some(&critic),
+        &normalizer,
+        &reference,
+        &config,
+        &device,
+        |t, observations| {
+            if t == 0 {
+                first_states = observations.to_vec();
+            }
+        },
+    )
+    .unwrap();
+    // By hand: each candidate's first action, min-Q of each, the argmax executed.
+    let m = config.rtg_targets.len();
+    for (e, executed) in first_states.iter().enumerate() {
+        let mut env = make(&config.env_id).unwrap();
+        let obs = env.reset(Some(config.seed + e as u64));
+        let mut norm = vec![0.0; 4];
+        normalizer.normalize_into(&obs, &mut norm);
+        let (k, rows) = (config.context, m);
+        let mut states = vec![0.0f32; rows * k * 4];
+        let mut rtg = vec![0.0f32; rows * k];
+        let mut pad = vec![true; rows * k];
+        for c in 0..m {
+            let pos = c * k + k - 1;
+            states[pos * 4..pos * 4 + 4].copy_from_slice(&norm);
+            rtg[pos] = config.rtg_targets[c] / config.rtg_scale;
+            pad[pos] = false;
+        }
+        let actions = policy.act(
+            Tensor::from_data(TensorData::new(rtg, [rows, k, 1]), &device),
+            Tensor::from_data(TensorData::new(states, [rows, k, 4]), &device),
+            Tensor::from_data(
+                TensorData::new(vec![0.0f32; rows * k * 2], [rows, k, 2]),
+                &device,
+            ),
+            Tensor::<2, Int>::from_data(TensorData::new(vec![0i64; rows * k], [rows, k]), &device),
+            Tensor::<2, Bool>::from_data(TensorData::new(pad, [rows, k]), &device),
+        );
+        let q: Vec<f32> = critic
+            .min_q(
+                Tensor::from_data(TensorData::new(norm.repeat(m), [m, 4]), &device),
+                actions.clone(),
+            )
+            .into_data()
+            .try_to_vec()
+            .unwrap();
+        let proposals: Vec<f32> = actions.into_data().try_to_vec().unwrap();
+        let best = (0..m).max_by(|&i, &j| q[i].total_cmp(&q[j])).unwrap();
+        let worst = (0..m).min_by(|&i, &j| q[i].total_cmp(&q[j])).unwrap();
+        let step = |c: usize| {
+            let mut env = make(&config.env_id).unwrap();
+            env.reset(Some(config.seed + e as u64));
+            env.step(&proposals[c * 2..c * 2 + 2]).unwrap().observation
+        };
+        assert_ne!(
+            step(best),
+            step(worst),
+            "episode {e}: the candidates must differ"
+        );
+        assert_eq!(executed, &step(best), "episode {e}: Q {q:?}");
+    }
+}
+
+#[test]
+fn evaluation_gives_the_same_returns_on_one_and_two_threads() {
+    let device = Device::default();
+    let (policy, critic, normalizer, reference, config) = umaze_setup(&device);
+    let run = |threads: usize, selection: Selection| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let config = EvalConfig {
+            selection,
+            ..config.clone()
+        };
+        pool.install(|| {
+            evaluate(
+                &policy,
+                Some(&critic),
+                &normalizer,
+                &reference,
+                &config,
+                &device,
+                |_, _| {},
+            )
+            .unwrap()
+        })
+    };
+    for selection in [Selection::Argmax, Selection::Softmax] {
+        let one = run(1, selection);
+        let two = run(2, selection);
+        assert_eq!(one.returns, two.returns, "{selection:?}");
+        assert_eq!(one.episode_lengths, two.episode_lengths);
+    }
+    // Softmax sampling follows other candidates than the argmax at some steps.
+    assert_ne!(
+        run(1, Selection::Argmax).returns,
+        run(1, Selection::Softmax).returns
+    );
+}
