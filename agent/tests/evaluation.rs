@@ -7,9 +7,21 @@ use qtbench_agent::ctp::CtpConfig;
 use qtbench_agent::{evaluate, EvalConfig, Selection, StateNormalizer};
 use qtbench_datasets::ReferenceScores;
 
+/// burn's device generator is process-wide, parameters are drawn lazily (at first use), and
+/// the tests of this file run side by side: each holds this lock from seeding to its end, so
+/// every test's networks are its own.
+static DEVICE_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn device_rng() -> std::sync::MutexGuard<'static, ()> {
+    DEVICE_RNG
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 #[test]
 fn batched_episodes_match_episodes_run_alone() {
     let device = Device::default();
+    let _rng = device_rng();
     device.seed(3);
     // An untrained policy on the hopper: episodes fall at different times.
     let (s, a) = (11, 3);
@@ -120,6 +132,7 @@ fn evaluation_takes_the_candidate_with_the_highest_min_q() {
     use burn::tensor::{Bool, Int, Tensor, TensorData};
     use qtbench_envs::make;
     let device = Device::default();
+    let _rng = device_rng();
     let (policy, critic, normalizer, reference, config) = umaze_setup(&device);
     let mut first_states = Vec::new();
     evaluate(
@@ -191,6 +204,7 @@ fn evaluation_takes_the_candidate_with_the_highest_min_q() {
 #[test]
 fn evaluation_gives_the_same_returns_on_one_and_two_threads() {
     let device = Device::default();
+    let _rng = device_rng();
     let (policy, critic, normalizer, reference, config) = umaze_setup(&device);
     let run = |threads: usize, selection: Selection| {
         let pool = rayon::ThreadPoolBuilder::new()
