@@ -240,3 +240,91 @@ fn evaluation_gives_the_same_returns_on_one_and_two_threads() {
         run(1, Selection::Softmax).returns
     );
 }
+
+#[test]
+fn returns_to_go_fall_by_the_scaled_reward_except_in_delayed_mode() {
+    use burn::tensor::{Bool, Int, Tensor, TensorData};
+    use qtbench_envs::make;
+    let device = Device::default();
+    let _rng = device_rng();
+    let (policy, _, normalizer, reference, config) = umaze_setup(&device);
+    let target = 300.0;
+    let (k, scale) = (config.context, config.rtg_scale);
+    let norm = |obs: &[f32]| {
+        let mut out = vec![0.0; 4];
+        normalizer.normalize_into(obs, &mut out);
+        out
+    };
+    // The policy's action after the steps so far (states, earlier actions, RTGs), by hand.
+    let act = |states: &[Vec<f32>], actions: &[Vec<f32>], rtgs: &[f32]| -> Vec<f32> {
+        let (len, pad) = (states.len(), k - states.len());
+        let mut w_states = vec![0.0f32; k * 4];
+        let mut w_actions = vec![0.0f32; k * 2];
+        let mut w_rtg = vec![0.0f32; k];
+        let mut w_time = vec![0i64; k];
+        let mut w_pad = vec![true; k];
+        for j in 0..len {
+            let pos = pad + j;
+            w_states[pos * 4..pos * 4 + 4].copy_from_slice(&states[j]);
+            if let Some(a) = actions.get(j) {
+                w_actions[pos * 2..pos * 2 + 2].copy_from_slice(a);
+            }
+            w_rtg[pos] = rtgs[j];
+            w_time[pos] = j as i64;
+            w_pad[pos] = false;
+        }
+        policy
+            .act(
+                Tensor::from_data(TensorData::new(w_rtg, [1, k, 1]), &device),
+                Tensor::from_data(TensorData::new(w_states, [1, k, 4]), &device),
+                Tensor::from_data(TensorData::new(w_actions, [1, k, 2]), &device),
+                Tensor::<2, Int>::from_data(TensorData::new(w_time, [1, k]), &device),
+                Tensor::<2, Bool>::from_data(TensorData::new(w_pad, [1, k]), &device),
+            )
+            .into_data()
+            .try_to_vec()
+            .unwrap()
+    };
+    for delayed in [false, true] {
+        let config = EvalConfig {
+            episodes: 1,
+            rtg_targets: vec![target],
+            delayed_reward: delayed,
+            ..config.clone()
+        };
+        let mut seen = Vec::new();
+        evaluate(
+            &policy,
+            None,
+            &normalizer,
+            &reference,
+            &config,
+            &device,
+            |t, obs| {
+                if t < 2 {
+                    seen.push(obs[0].clone());
+                }
+            },
+        )
+        .unwrap();
+        let mut env = make(&config.env_id).unwrap();
+        let o0 = env.reset(Some(config.seed));
+        let r = target / scale;
+        let a0 = act(&[norm(&o0)], &[], &[r]);
+        let step = env.step(&a0).unwrap();
+        assert_eq!(seen[0], step.observation);
+        assert!(step.reward > 0.0, "the dense maze pays every step");
+        // The second step's RTG: the target less the first reward / scale, or unchanged.
+        let (decremented, kept) = (r - step.reward / scale, r);
+        let (rtg1, other) = if delayed {
+            (kept, decremented)
+        } else {
+            (decremented, kept)
+        };
+        let states = [norm(&o0), norm(&step.observation)];
+        let a1 = act(&states, std::slice::from_ref(&a0), &[r, rtg1]);
+        assert_ne!(a1, act(&states, &[a0], &[r, other]), "the RTG must matter");
+        let next = env.step(&a1).unwrap();
+        assert_eq!(seen[1], next.observation, "delayed {delayed}");
+    }
+}
