@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::format::{
     DatasetError, GeneratorInfo, Manifest, TrajectorySplit, Transitions, FORMAT_VERSION,
+    LOCOMOTION_GENERATOR, MAZE2D_GENERATOR,
 };
 use crate::locomotion::{
     behaviour_policies, collect_locomotion, ArsProgress, LocomotionCollectConfig,
@@ -140,7 +141,7 @@ pub fn collect(
         dataset_id,
         dataset_id,
         GeneratorInfo::current(
-            "maze2d-waypoint-planner",
+            MAZE2D_GENERATOR,
             serde_json::to_value(&config).expect("config serialises"),
         ),
         options.seed,
@@ -198,7 +199,7 @@ fn collect_locomotion_dataset(
     let manifest = manifest(
         &id.id(),
         &id.base_env_id,
-        GeneratorInfo::current("ars-linear-policy", params),
+        GeneratorInfo::current(LOCOMOTION_GENERATOR, params),
         options.seed,
         &data,
         TrajectorySplit::Timeouts,

@@ -24,7 +24,12 @@ pub const DATA_FILE: &str = "data.npz";
 ///
 /// maze2d v2: D4RL's integer-qpos geometry, fly-through "reached" rule and gridcraft's tie
 /// order. Locomotion v2: Walker2d-v5 foot friction, fingerprinted policy cache.
-pub const GENERATORS: [(&str, u32); 2] = [("maze2d-waypoint-planner", 2), ("ars-linear-policy", 2)];
+pub const GENERATORS: [(&str, u32); 2] = [(MAZE2D_GENERATOR, 2), (LOCOMOTION_GENERATOR, 2)];
+
+/// Name of the maze2d planner-and-controller generator in manifests.
+pub const MAZE2D_GENERATOR: &str = "maze2d-waypoint-planner";
+/// Name of the locomotion ARS-policy generator in manifests.
+pub const LOCOMOTION_GENERATOR: &str = "ars-linear-policy";
 
 /// The current version of a known generator, `None` for any other name.
 pub fn generator_version(name: &str) -> Option<u32> {

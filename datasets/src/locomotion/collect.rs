@@ -61,7 +61,7 @@ pub struct BehaviourPolicies {
 pub fn policy_fingerprint(env_id: &str) -> String {
     let task = qtbench_envs::locomotion::task(env_id)
         .map_or_else(|| format!("unknown task {env_id}"), |t| format!("{t:?}"));
-    let generator = "ars-linear-policy";
+    let generator = crate::format::LOCOMOTION_GENERATOR;
     let version = crate::format::generator_version(generator).unwrap_or(0);
     crate::format::sha256_hex(
         format!(
