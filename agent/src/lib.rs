@@ -9,6 +9,7 @@ pub mod attention;
 pub mod checkpoint;
 pub mod critic;
 pub mod ctp;
+pub mod diagnostics;
 pub mod dropout;
 pub mod eval;
 pub mod gpt_block;
@@ -22,6 +23,7 @@ pub mod targets;
 pub mod threads;
 
 pub use allocator::keep_freed_tensor_memory;
+pub use diagnostics::{critic_report, CriticReport};
 pub use eval::{evaluate, EvalConfig, EvalResult};
 pub use qt::{Method, QtConfig, QtTrainer, Selection, StepMetrics};
 pub use sampler::{SamplerConfig, StateNormalizer, WindowBatch, WindowSampler};

@@ -212,16 +212,43 @@ impl WindowSampler {
 
     /// `batch` windows drawn with the sampler's generator.
     pub fn sample(&mut self, batch: usize) -> WindowBatch {
+        let mut rng = std::mem::replace(&mut self.rng, ChaCha8Rng::seed_from_u64(0));
+        let picks = self.draw_starts(&mut rng, batch);
+        self.rng = rng;
+        self.windows(&picks)
+    }
+
+    /// `count` window starts `(trajectory, offset)`: trajectories ∝ length, offsets uniform.
+    pub fn draw_starts(&self, rng: &mut impl Rng, count: usize) -> Vec<(usize, usize)> {
         let total = *self.cumulative.last().expect("dataset has trajectories");
-        let picks: Vec<(usize, usize)> = (0..batch)
+        (0..count)
             .map(|_| {
-                let x = self.rng.random_range(0..total);
+                let x = rng.random_range(0..total);
                 let traj = self.cumulative.partition_point(|&c| c <= x);
                 let len = self.trajectories[traj].len();
-                (traj, self.rng.random_range(0..len))
+                (traj, rng.random_range(0..len))
             })
-            .collect();
-        self.windows(&picks)
+            .collect()
+    }
+
+    /// The discounted Monte-Carlo return Σ_{j≥t} γ^{j−t} r_j of every transition to the end of
+    /// its trajectory: the behaviour's value where the trajectory ends in a terminal state, a
+    /// lower bound where a time limit cut it.
+    pub fn discounted_returns(&self, gamma: f32) -> Vec<f32> {
+        let mut out = vec![0.0f32; self.rewards.len()];
+        for range in &self.trajectories {
+            let mut acc = 0.0f64;
+            for t in range.clone().rev() {
+                acc = self.rewards[t] as f64 + gamma as f64 * acc;
+                out[t] = acc as f32;
+            }
+        }
+        out
+    }
+
+    /// Whether trajectory `traj` ends in a state the targets do not bootstrap from.
+    pub fn ends_terminal(&self, traj: usize) -> bool {
+        self.ends_terminal[traj]
     }
 
     /// The windows starting at `(trajectory, offset)` pairs; deterministic, for tests.

@@ -46,7 +46,8 @@ struct Args {
     /// qt, dt or bc. DT and BC train as the Decision Transformer paper does: AdamW lr 1e-4,
     /// weight decay 1e-4, grad-norm clip 0.25, linear warm-up over 10k steps (a tenth of the
     /// run below 100k steps), then a constant rate. QT: the official code's Adam (coupled L2
-    /// 1e-4) at 3e-4, cosine-decayed to 0, grad-norm clip from the paper's Table 9.
+    /// 1e-4) at 3e-4 on the official cosine (T_max 500k steps, stepped every 1000), grad-norm
+    /// clip from the paper's Table 9.
     #[arg(long, default_value = "qt")]
     method: Method,
     #[arg(long, value_enum, default_value = "small")]
@@ -101,6 +102,11 @@ struct Args {
     /// Write training curves and the last evaluation's trajectories to this .rrd file.
     #[arg(long, value_name = "FILE.rrd")]
     record: Option<PathBuf>,
+    /// Override any configuration field after every other flag, as FIELD=VALUE with VALUE in
+    /// JSON (e.g. `--set lr_decay=false --set ema_start=200 --set critic_hidden=256`); the
+    /// fields are those `result.json` lists under "config". Repeatable.
+    #[arg(long = "set", value_name = "FIELD=VALUE")]
+    overrides: Vec<String>,
 }
 
 /// What `result.json` holds, and what a checkpoint carries between runs.
@@ -180,6 +186,7 @@ fn config_from(args: &Args, manifest: &qtbench_datasets::Manifest) -> Result<QtC
         })
         // Short CPU runs cannot wait 1000 steps for the EMA target policy.
         .with_ema_start(ema_start);
+    let config = apply_overrides(config, &args.overrides)?;
     if config.steps == 0 || config.batch_size == 0 || config.context < 2 {
         bail!("--steps and --batch-size must be positive and --context at least 2");
     }
@@ -190,6 +197,36 @@ fn config_from(args: &Args, manifest: &qtbench_datasets::Manifest) -> Result<QtC
         );
     }
     Ok(config.normalized())
+}
+
+/// `FIELD=VALUE` overrides on the configuration's JSON form, so every field (present and
+/// future) can be set without a flag of its own; unknown fields and ill-typed values are errors.
+fn apply_overrides(config: QtConfig, overrides: &[String]) -> Result<QtConfig> {
+    if overrides.is_empty() {
+        return Ok(config);
+    }
+    let mut value = serde_json::to_value(&config)?;
+    for item in overrides {
+        let Some((field, raw)) = item.split_once('=') else {
+            bail!("--set expects FIELD=VALUE, got `{item}`");
+        };
+        let fields = value
+            .as_object_mut()
+            .expect("the configuration is a JSON object");
+        if !fields.contains_key(field) {
+            let mut known: Vec<&str> = fields.keys().map(String::as_str).collect();
+            known.sort_unstable();
+            bail!(
+                "--set: unknown field `{field}`; known: {}",
+                known.join(", ")
+            );
+        }
+        // A bare word that is not JSON is taken as a string (e.g. `target=one-step`).
+        let parsed = serde_json::from_str(raw)
+            .unwrap_or_else(|_| serde_json::Value::String(raw.to_string()));
+        fields.insert(field.to_string(), parsed);
+    }
+    serde_json::from_value(value).context("--set: a value does not fit its field's type")
 }
 
 /// Drops log lines written after the checkpoint at `steps_done` (by an interrupted run), so a
@@ -206,7 +243,9 @@ fn truncate_log(path: &Path, steps_done: usize) -> Result<()> {
                 Some("train") => v["metrics"]["step"]
                     .as_u64()
                     .is_some_and(|s| (s as usize) < steps_done),
-                Some("eval") => v["step"].as_u64().is_some_and(|s| s as usize <= steps_done),
+                Some("eval" | "critic") => {
+                    v["step"].as_u64().is_some_and(|s| s as usize <= steps_done)
+                }
                 _ => false,
             }
         })
@@ -214,6 +253,27 @@ fn truncate_log(path: &Path, steps_done: usize) -> Result<()> {
         .collect();
     Ok(write_atomic(path, kept.as_bytes())?)
 }
+
+/// `line` for the reader (above the progress bar, or on stderr when it is hidden) and `record`
+/// as one JSON line of the log.
+fn emit(
+    bar: &ProgressBar,
+    log: &mut fs::File,
+    line: &str,
+    record: serde_json::Value,
+) -> Result<()> {
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        bar.println(line);
+    }
+    Ok(writeln!(log, "{record}")?)
+}
+
+/// Dataset windows the critic report is computed on at every evaluation (the same ones
+/// throughout a run, and for every run on the same dataset).
+const CRITIC_PROBE_WINDOWS: usize = 256;
+const CRITIC_PROBE_SEED: u64 = 0x5EED_C817;
 
 fn main() -> Result<()> {
     let args = Args::parse();
@@ -344,6 +404,7 @@ fn run(args: Args) -> Result<()> {
         }
         if done % eval_every == 0 || done == config.steps {
             let (policy, critic) = trainer.inference_models();
+            let critic_for_report = critic.clone();
             let critic = critic.filter(|_| config.infer_with_q);
             let mut positions: Vec<Vec<[f32; 2]>> = vec![Vec::new(); eval_config.episodes];
             let result = evaluate(
@@ -363,15 +424,11 @@ fn run(args: Args) -> Result<()> {
                 "step {done}: return {:.2}, normalised {:.1} ± {:.1}",
                 result.mean_return, result.mean_normalized, result.stderr_normalized
             );
-            if bar.is_hidden() {
-                eprintln!("{line}");
-            } else {
-                bar.println(line);
-            }
-            writeln!(
-                log,
-                "{}",
-                serde_json::json!({"kind": "eval", "step": done, "result": result})
+            emit(
+                &bar,
+                &mut log,
+                &line,
+                serde_json::json!({"kind": "eval", "step": done, "result": result}),
             )?;
             #[cfg(feature = "rerun")]
             if let Some(rec) = &rec {
@@ -386,6 +443,44 @@ fn run(args: Args) -> Result<()> {
                         .map(|p| p.iter().map(|q| [q[0], q[1], 0.0]).collect())
                         .collect();
                     rec.log("eval/trajectories", &rerun::LineStrips3D::new(strips))?;
+                }
+            }
+            if let Some(critic) = &critic_for_report {
+                let report = qtbench_agent::critic_report(
+                    &policy,
+                    critic,
+                    &sampler,
+                    config.discount,
+                    CRITIC_PROBE_WINDOWS,
+                    CRITIC_PROBE_SEED,
+                    &device,
+                );
+                let line = format!(
+                    "step {done}: Q at data {:.1} (MC return {:.1}, over-estimate on terminal-ended {:.1}, corr {:.2}), at policy {:.1}, at zero {:.1}; action RMS gap {:.3}",
+                    report.q_data,
+                    report.mc_return,
+                    report.overestimate_terminal,
+                    report.q_mc_correlation,
+                    report.q_policy,
+                    report.q_zero,
+                    report.action_rms_gap
+                );
+                emit(
+                    &bar,
+                    &mut log,
+                    &line,
+                    serde_json::json!({"kind": "critic", "step": done, "report": report}),
+                )?;
+                #[cfg(feature = "rerun")]
+                if let Some(rec) = &rec {
+                    for (name, value) in [
+                        ("q_data", report.q_data),
+                        ("q_policy", report.q_policy),
+                        ("mc_return", report.mc_return),
+                        ("action_rms_gap", report.action_rms_gap),
+                    ] {
+                        rec.log(format!("critic/{name}"), &rerun::Scalars::single(value))?;
+                    }
                 }
             }
             let better = summary

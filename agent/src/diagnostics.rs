@@ -1,0 +1,134 @@
+//! What the critic believes against what the data did, on a fixed set of dataset windows.
+//!
+//! A QT policy climbs its critic: where the critic over-estimates the policy's own actions,
+//! the Q term pulls the policy away from the data towards actions nobody tried. These numbers
+//! show it while training runs: Q at the data's actions against the behaviour's discounted
+//! Monte-Carlo return (over-estimation, and whether Q ranks states as the returns do), Q at the
+//! policy's actions and at the zero action against Q at the data's, and how far the policy's
+//! actions are from the data's.
+
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::critic::TwinCritic;
+use crate::ctp::Ctp;
+use crate::qt::BatchTensors;
+use crate::sampler::WindowSampler;
+
+/// Means over the real steps of the probe windows. Q is the min of the two critics given.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CriticReport {
+    /// Real steps the means are over.
+    pub positions: usize,
+    /// min-Q at the dataset's actions.
+    pub q_data: f64,
+    /// min-Q at the policy's actions (no dropout), each conditioned on its window's prefix.
+    pub q_policy: f64,
+    /// min-Q at the zero action (a parked or idle controller).
+    pub q_zero: f64,
+    /// The behaviour's discounted return Σ γ^{j−t} r_j to the end of its trajectory.
+    pub mc_return: f64,
+    /// mean(Q_data − MC) over steps of trajectories that end in a terminal state, where the
+    /// Monte-Carlo return is the behaviour's true value (a time-limit cut makes it a lower
+    /// bound, so those are left out); 0 positions give NaN.
+    pub overestimate_terminal: f64,
+    /// Pearson correlation of Q_data with the Monte-Carlo return over all probe steps.
+    pub q_mc_correlation: f64,
+    /// Root-mean-square distance between the policy's and the data's actions (per dimension).
+    pub action_rms_gap: f64,
+}
+
+/// The report for `policy` and `critic` on `windows` dataset windows drawn with `seed`
+/// (the same windows for the same seed, so reports along a run are comparable).
+pub fn critic_report(
+    policy: &Ctp,
+    critic: &TwinCritic,
+    sampler: &WindowSampler,
+    gamma: f32,
+    windows: usize,
+    seed: u64,
+    device: &Device,
+) -> CriticReport {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let starts = sampler.draw_starts(&mut rng, windows);
+    let batch = sampler.windows(&starts);
+    let returns = sampler.discounted_returns(gamma);
+    let (k, s, a) = (batch.context, batch.state_dim, batch.action_dim);
+
+    // The Monte-Carlo return of the transition at every window position, and whether that
+    // transition's trajectory ends terminally (NaN and false on padding).
+    let mut mc = vec![f64::NAN; windows * k];
+    let mut exact = vec![false; windows * k];
+    for (row, &(traj, offset)) in starts.iter().enumerate() {
+        let range = &sampler.trajectories()[traj];
+        let first = range.start + offset;
+        let last = (first + k).min(range.end);
+        let pad = k - (last - first);
+        for (j, t) in (first..last).enumerate() {
+            mc[row * k + pad + j] = returns[t] as f64;
+            exact[row * k + pad + j] = sampler.ends_terminal(traj);
+        }
+    }
+
+    let tensors = BatchTensors::new(&batch, device);
+    let states = tensors.states.clone().reshape([windows * k, s]);
+    let min_q = |actions: Tensor<2>| -> Vec<f64> {
+        critic
+            .min_q(states.clone(), actions)
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("f32 Q values")
+            .into_iter()
+            .map(f64::from)
+            .collect()
+    };
+    let data_actions = tensors.actions.clone().reshape([windows * k, a]);
+    let policy_actions = tensors.predict_with(policy).reshape([windows * k, a]);
+    let zero = Tensor::<2>::from_data(
+        TensorData::new(vec![0.0f32; windows * k * a], [windows * k, a]),
+        device,
+    );
+    let q_data = min_q(data_actions.clone());
+    let q_policy = min_q(policy_actions.clone());
+    let q_zero = min_q(zero);
+    let gap: Vec<f32> = (policy_actions - data_actions)
+        .square()
+        .into_data()
+        .try_to_vec::<f32>()
+        .expect("f32 actions");
+
+    let real: Vec<usize> = (0..windows * k).filter(|&i| batch.mask[i] > 0.5).collect();
+    let n = real.len().max(1) as f64;
+    let mean = |v: &dyn Fn(usize) -> f64| real.iter().map(|&i| v(i)).sum::<f64>() / n;
+    let (mq, mm) = (mean(&|i| q_data[i]), mean(&|i| mc[i]));
+    let cov = mean(&|i| (q_data[i] - mq) * (mc[i] - mm));
+    let (vq, vm) = (
+        mean(&|i| (q_data[i] - mq).powi(2)),
+        mean(&|i| (mc[i] - mm).powi(2)),
+    );
+    let terminal: Vec<usize> = real.iter().copied().filter(|&i| exact[i]).collect();
+    let overestimate_terminal = if terminal.is_empty() {
+        f64::NAN
+    } else {
+        terminal.iter().map(|&i| q_data[i] - mc[i]).sum::<f64>() / terminal.len() as f64
+    };
+    CriticReport {
+        positions: real.len(),
+        q_data: mq,
+        q_policy: mean(&|i| q_policy[i]),
+        q_zero: mean(&|i| q_zero[i]),
+        mc_return: mm,
+        overestimate_terminal,
+        q_mc_correlation: cov / (vq * vm).sqrt().max(f64::MIN_POSITIVE),
+        action_rms_gap: (mean(&|i| {
+            gap[i * a..(i + 1) * a]
+                .iter()
+                .map(|&g| g as f64)
+                .sum::<f64>()
+                / a as f64
+        }))
+        .sqrt(),
+    }
+}
