@@ -5,7 +5,7 @@
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::nn::{Linear, LinearConfig};
+use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::tensor::activation::softmax;
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 
@@ -21,6 +21,13 @@ pub struct CausalSelfAttentionConfig {
     pub d_model: usize,
     #[config(default = 1)]
     pub heads: usize,
+    /// GPT-2's initialisation: weights N(0, std²) and zero biases for Q, K, V, and
+    /// `output_init_std` for the output projection (GPT-2: 0.02 and 0.02/√(2·layers)); 0
+    /// keeps burn's Kaiming-uniform default.
+    #[config(default = 0.0)]
+    pub init_std: f64,
+    #[config(default = 0.0)]
+    pub output_init_std: f64,
 }
 
 #[derive(Module, Debug)]
@@ -41,13 +48,27 @@ impl CausalSelfAttentionConfig {
             self.heads
         );
         CausalSelfAttention {
-            query: LinearConfig::new(self.d_model, self.d_model).init(device),
-            key: LinearConfig::new(self.d_model, self.d_model).init(device),
-            value: LinearConfig::new(self.d_model, self.d_model).init(device),
-            output: LinearConfig::new(self.d_model, self.d_model).init(device),
+            query: gpt2_linear(self.d_model, self.d_model, self.init_std, device),
+            key: gpt2_linear(self.d_model, self.d_model, self.init_std, device),
+            value: gpt2_linear(self.d_model, self.d_model, self.init_std, device),
+            output: gpt2_linear(self.d_model, self.d_model, self.output_init_std, device),
             heads: self.heads,
         }
     }
+}
+
+/// A linear layer as GPT-2 (and so the Decision Transformer and QT code) initialises it:
+/// weights N(0, std²), bias 0. `std` 0 gives burn's default initialisation instead.
+pub fn gpt2_linear(d_in: usize, d_out: usize, std: f64, device: &Device) -> Linear {
+    if std == 0.0 {
+        return LinearConfig::new(d_in, d_out).init(device);
+    }
+    let mut layer = LinearConfig::new(d_in, d_out)
+        .with_initializer(Initializer::Normal { mean: 0.0, std })
+        .init(device);
+    // A fresh parameter, not a mapped one: mapping would detach it from autodiff.
+    layer.bias = Some(Initializer::Zeros.init([d_out], device));
+    layer
 }
 
 /// The additive attention mask `[B, 1, N, N]` for token padding `[B, N]` (true = padding):

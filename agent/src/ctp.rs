@@ -43,6 +43,11 @@ pub struct CtpConfig {
     /// code trains one; the paper does not mention it).
     #[config(default = false)]
     pub predict_next_state: bool,
+    /// Std of GPT-2's N(0, std²) initialisation of the transformer blocks (HF GPT-2's
+    /// `initializer_range`, 0.02 in the DT and QT code, where the embeddings and heads keep the
+    /// framework's default). 0: burn's default everywhere.
+    #[config(default = 0.0)]
+    pub init_std: f64,
 }
 
 /// What a training forward pass produces.
@@ -86,7 +91,9 @@ impl CtpConfig {
         let h = self.hidden;
         let block = GptBlockConfig::new(h)
             .with_heads(self.heads)
-            .with_dropout(self.dropout);
+            .with_dropout(self.dropout)
+            .with_init_std(self.init_std)
+            .with_layers_in_stack(self.layers);
         Ctp {
             embed_timestep: EmbeddingConfig::new(self.max_timestep, h).init(device),
             embed_return: LinearConfig::new(1, h).init(device),

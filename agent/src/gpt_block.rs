@@ -3,11 +3,11 @@
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::nn::{LayerNorm, LayerNormConfig, Linear};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
-use crate::attention::{CausalSelfAttention, CausalSelfAttentionConfig};
+use crate::attention::{gpt2_linear, CausalSelfAttention, CausalSelfAttentionConfig};
 use crate::dropout::{maybe_dropout, DropoutRng};
 
 #[derive(Config, Debug, PartialEq)]
@@ -18,6 +18,14 @@ pub struct GptBlockConfig {
     /// Residual and attention dropout (GPT-2's resid_pdrop and attn_pdrop).
     #[config(default = 0.1)]
     pub dropout: f64,
+    /// GPT-2's weight initialisation N(0, std²) with zero biases (GPT-2: 0.02); 0: burn's
+    /// default.
+    #[config(default = 0.0)]
+    pub init_std: f64,
+    /// The two residual projections (attention output, MLP output) get GPT-2's scaled
+    /// std, init_std / √(2·layers).
+    #[config(default = 1)]
+    pub layers_in_stack: usize,
 }
 
 #[derive(Module, Debug)]
@@ -33,14 +41,17 @@ pub struct GptBlock {
 impl GptBlockConfig {
     pub fn init(&self, device: &Device) -> GptBlock {
         let h = self.d_model;
+        let residual_std = self.init_std / (2.0 * self.layers_in_stack.max(1) as f64).sqrt();
         GptBlock {
             attn_norm: LayerNormConfig::new(h).init(device),
             attn: CausalSelfAttentionConfig::new(h)
                 .with_heads(self.heads)
+                .with_init_std(self.init_std)
+                .with_output_init_std(residual_std)
                 .init(device),
             mlp_norm: LayerNormConfig::new(h).init(device),
-            mlp_in: LinearConfig::new(h, 4 * h).init(device),
-            mlp_out: LinearConfig::new(4 * h, h).init(device),
+            mlp_in: gpt2_linear(h, 4 * h, self.init_std, device),
+            mlp_out: gpt2_linear(4 * h, h, residual_std, device),
             dropout: self.dropout,
         }
     }

@@ -84,6 +84,13 @@ pub struct QtConfig {
     pub dropout: f64,
     #[config(default = 1000)]
     pub max_timestep: usize,
+    /// Std of GPT-2's N(0, std²) initialisation of the transformer blocks; 0 (the default)
+    /// keeps burn's Kaiming-uniform one. The official code's HF GPT-2 uses 0.02; qtbench keeps
+    /// burn's because at the CPU budget 0.02 learnt less: the end-to-end umaze test's run (dense
+    /// umaze, 100k transitions, 1500 steps, η 1, seed 0) ended at 3.5 ± 5.9 with 0.02 and
+    /// 27.9 ± 2.0 with burn's (a documented departure, one seed; see issue 11's notes).
+    #[config(default = 0.0)]
+    pub transformer_init_std: f64,
     // --- critics ---
     #[config(default = 256)]
     pub critic_hidden: usize,
@@ -108,12 +115,23 @@ pub struct QtConfig {
     /// Linear warm-up from lr/`warmup_steps` to lr over the first steps (DT: 10k); 0: none.
     #[config(default = 0)]
     pub warmup_steps: usize,
-    /// Cosine decay of the learning rate to 0 over `steps` (after the warm-up). The official
-    /// QT code steps a cosine once per 1000-step iteration and stops while the rate is still
-    /// well above 0; qtbench anneals over the whole run, a documented departure. Off: the
-    /// rate stays at its peak (DT).
+    /// Cosine decay of the learning rate as the official QT code schedules it:
+    /// `CosineAnnealingLR(T_max = max_iters)` stepped once per 1000-step iteration, with
+    /// `max_iters` 500, while runs stop after 51 (maze2d) or 101 (gym) iterations, so the rate
+    /// ends at 97 % / 90 % of its peak. Off: the rate stays at its peak (DT).
+    ///
+    /// qtbench first annealed to 0 over the run instead: on hopper-like medium-replay at the
+    /// small preset (5k steps, η 3, seed 100) that let the critic's Q at the policy's actions
+    /// climb to 540 (still rising; the official trainer on the same data levels off near 290)
+    /// and the policy end at 1.3 normalised; the official schedule levels off at 300.
     #[config(default = true)]
     pub lr_decay: bool,
+    /// The cosine's period T_max in steps (official: 500 iterations of 1000 steps).
+    #[config(default = 500_000)]
+    pub lr_decay_period: usize,
+    /// The cosine is evaluated at multiples of this many steps (official: once per iteration).
+    #[config(default = 1000)]
+    pub lr_decay_every: usize,
     /// The policy update runs on this many slices of each batch, each with its own copy of
     /// the policy and autodiff graph, whose gradients are summed into one step: the batch's
     /// gradient up to summation order. Slices run side by side on several threads and are
@@ -123,7 +141,7 @@ pub struct QtConfig {
     /// Global gradient-norm clip of both networks (paper Table 9: 5–20).
     #[config(default = 9.0)]
     pub grad_norm: f64,
-    /// Total gradient steps (also the cosine period).
+    /// Total gradient steps.
     #[config(default = 50_000)]
     pub steps: usize,
     // --- Q learning ---
@@ -230,6 +248,7 @@ impl QtConfig {
             .with_max_timestep(self.max_timestep)
             .with_condition_on_return(self.method != Method::Bc)
             .with_predict_next_state(self.state_loss_weight > 0.0)
+            .with_init_std(self.transformer_init_std)
     }
 
     pub fn critic_config(&self, state_dim: usize, action_dim: usize) -> CriticConfig {
@@ -238,8 +257,9 @@ impl QtConfig {
             .with_hidden_layers(self.critic_layers)
     }
 
-    /// Learning rate at `step`: linear warm-up (DT's `min((step + 1) / warmup, 1)`), then the
-    /// cosine decay to 0 over `steps` when `lr_decay` is on.
+    /// Learning rate at `step`: linear warm-up (DT's `min((step + 1) / warmup, 1)`), then,
+    /// with `lr_decay`, the official cosine `½(1 + cos(π·t/T))` at t = `step` rounded down to
+    /// a multiple of `lr_decay_every` and T = `lr_decay_period` (0 from T on).
     pub fn learning_rate_at(&self, step: usize) -> f64 {
         let warmup = if self.warmup_steps > 0 {
             ((step + 1) as f64 / self.warmup_steps as f64).min(1.0)
@@ -247,7 +267,9 @@ impl QtConfig {
             1.0
         };
         let decay = if self.lr_decay {
-            let progress = (step as f64 / self.steps.max(1) as f64).min(1.0);
+            let every = self.lr_decay_every.max(1);
+            let t = (step / every * every) as f64;
+            let progress = (t / self.lr_decay_period.max(1) as f64).min(1.0);
             0.5 * (1.0 + (std::f64::consts::PI * progress).cos())
         } else {
             1.0

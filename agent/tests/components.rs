@@ -417,3 +417,73 @@ fn next_state_loss_pairs_each_action_token_with_the_following_real_state() {
     let loss = next_state_loss(predicted, states, mask).into_scalar::<f32>();
     assert!((loss - 2.0).abs() < 1e-6, "{loss}");
 }
+
+/// Every float parameter of a module, flattened, with its shape.
+struct Params(Vec<(Vec<usize>, Vec<f32>)>);
+impl burn::module::ModuleVisitor for Params {
+    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+        let value = param.val();
+        let dims = value.dims().to_vec();
+        self.0
+            .push((dims, value.into_data().try_to_vec::<f32>().unwrap()));
+    }
+}
+
+fn std_of(values: &[f32]) -> f64 {
+    let n = values.len() as f64;
+    let mean = values.iter().map(|&v| v as f64).sum::<f64>() / n;
+    (values
+        .iter()
+        .map(|&v| (v as f64 - mean).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt()
+}
+
+#[test]
+fn transformer_blocks_start_from_gpt2_initialisation() {
+    use qtbench_agent::gpt_block::GptBlockConfig;
+    let device = Device::flex();
+    device.seed(3);
+    let (h, layers) = (64, 4);
+    let block = GptBlockConfig::new(h)
+        .with_init_std(0.02)
+        .with_layers_in_stack(layers)
+        .init(&device);
+    let mut params = Params(Vec::new());
+    block.visit(&mut params);
+    let residual = 0.02 / (2.0 * layers as f64).sqrt();
+    let mut seen = [0usize; 3];
+    for (dims, values) in &params.0 {
+        match dims.as_slice() {
+            // Q, K, V: N(0, 0.02²); the attention output projection: the residual std.
+            [a, b] if *a == h && *b == h => {
+                let s = std_of(values);
+                assert!(
+                    (s - 0.02).abs() < 0.002 || (s - residual).abs() < 0.0008,
+                    "attention weight std {s}"
+                );
+                seen[0] += 1;
+            }
+            [a, b] if *a == h && *b == 4 * h => {
+                assert!((std_of(values) - 0.02).abs() < 0.001, "MLP in");
+                seen[1] += 1;
+            }
+            [a, b] if *a == 4 * h && *b == h => {
+                assert!((std_of(values) - residual).abs() < 0.0005, "MLP out");
+                seen[2] += 1;
+            }
+            // Biases of the linear layers are zero; layer-norm scales are one.
+            [n] if *n == 4 * h => assert!(values.iter().all(|&v| v == 0.0), "MLP bias"),
+            _ => {}
+        }
+    }
+    assert_eq!(seen, [4, 1, 1], "q, k, v, output; MLP in; MLP out");
+    // The default, init_std 0, keeps burn's Kaiming-uniform: std 1/√(3·fan_in) for the MLP's input.
+    let plain = GptBlockConfig::new(h).init(&device);
+    let mut params = Params(Vec::new());
+    plain.visit(&mut params);
+    let mlp_in = params.0.iter().find(|(d, _)| d == &[h, 4 * h]).unwrap();
+    let expected = 1.0 / (3.0 * h as f64).sqrt();
+    assert!((std_of(&mlp_in.1) - expected).abs() < 0.1 * expected);
+}

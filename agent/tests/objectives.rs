@@ -285,14 +285,24 @@ fn task_hyperparameters_follow_tables_9_and_10() {
 
 #[test]
 fn learning_rate_schedules_and_optimisers_per_method() {
-    // QT: cosine from 3e-4 to 0 over the run, Adam with coupled L2 decay, ε 1e-8.
+    // QT: the official cosine (T_max 500 iterations of 1000 steps, stepped per iteration),
+    // whatever the run's length; Adam with coupled L2 decay, ε 1e-8.
     let qt = QtConfig::cpu_small(Method::Qt).with_steps(1000);
     assert!(!qt.decoupled_weight_decay);
     assert_eq!(qt.adam_epsilon, 1e-8);
+    let cosine = |iteration: f64| 1.5e-4 * (1.0 + (std::f64::consts::PI * iteration / 500.0).cos());
     assert!((qt.learning_rate_at(0) - 3e-4).abs() < 1e-12);
-    assert!((qt.learning_rate_at(500) - 1.5e-4).abs() < 1e-12);
-    assert!((qt.learning_rate_at(250) - 1.5e-4 * (1.0 + 0.5f64.sqrt())).abs() < 1e-12);
-    assert!(qt.learning_rate_at(1000).abs() < 1e-15);
+    assert!(
+        (qt.learning_rate_at(999) - 3e-4).abs() < 1e-12,
+        "constant within an iteration"
+    );
+    assert!((qt.learning_rate_at(1000) - cosine(1.0)).abs() < 1e-12);
+    // Where the official runs stop: maze2d after 51 iterations (97 %), gym after 101 (90 %).
+    assert!((qt.learning_rate_at(51_500) - cosine(51.0)).abs() < 1e-12);
+    assert!((qt.learning_rate_at(101_000) / 3e-4 - 0.9027).abs() < 1e-3);
+    assert!((qt.learning_rate_at(250_000) - 1.5e-4).abs() < 1e-12);
+    assert!(qt.learning_rate_at(500_000).abs() < 1e-15);
+    assert!(qt.learning_rate_at(900_000).abs() < 1e-15);
     assert_eq!(
         qt.clone().with_baseline_optimisation(),
         qt,
@@ -390,5 +400,112 @@ fn delayed_maze_returns_to_go_through_the_sampler_equal_hand_sums() {
                 < 1e-4 * (1.0 + episode_return)
         );
         assert_eq!(w.dones[k - 1], 1.0);
+    }
+}
+
+/// Every float parameter of a module, flattened, in visiting order.
+struct Flat(Vec<f32>);
+impl burn::module::ModuleVisitor for Flat {
+    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+        self.0
+            .extend(param.val().into_data().try_to_vec::<f32>().unwrap());
+    }
+}
+
+fn flat<M: Module>(module: &M) -> Vec<f32> {
+    let mut out = Flat(Vec::new());
+    module.visit(&mut out);
+    out.0
+}
+
+#[test]
+fn train_step_moves_the_target_critics_by_polyak_and_the_ema_policy_from_its_start() {
+    let device = Device::flex();
+    let data = trajectories(12, 8, |traj, t| (traj % 2) as f32 + 0.2 * t as f32);
+    let config = tiny_qt()
+        .with_tau(0.1)
+        .with_ema_decay(0.7)
+        .with_ema_start(2)
+        .with_ema_every(2);
+    let mut sampler =
+        WindowSampler::from_transitions(&data, ranges(12, 8), config.sampler_config(), 4);
+    let mut trainer = QtTrainer::new(config, 3, 2, &device);
+    let ema_at_start = flat(&trainer.ema_policy);
+    for step in 0..4 {
+        let (target_before, ema_before) = (flat(&trainer.critic_target), flat(&trainer.ema_policy));
+        trainer.train_step(&sampler.sample(16));
+        // φ' ← (1 − τ)·φ' + τ·φ with the critic as this step left it.
+        let critic = flat(&trainer.critic);
+        for ((new, old), online) in flat(&trainer.critic_target)
+            .iter()
+            .zip(&target_before)
+            .zip(&critic)
+        {
+            let expected = 0.9 * old + 0.1 * online;
+            assert!(
+                (new - expected).abs() < 1e-5 * (1.0 + expected.abs()),
+                "step {step}: target {new} vs {expected}"
+            );
+        }
+        let ema = flat(&trainer.ema_policy);
+        if step < 2 {
+            assert_eq!(ema, ema_at_start, "the EMA policy waits for ema_start");
+        } else if step % 2 == 1 {
+            assert_eq!(ema, ema_before, "step {step}: the EMA moves every 2nd step");
+        } else {
+            let policy = flat(&trainer.policy);
+            for ((new, old), online) in ema.iter().zip(&ema_before).zip(&policy) {
+                let expected = 0.7 * old + 0.3 * online;
+                assert!((new - expected).abs() < 1e-5 * (1.0 + expected.abs()));
+            }
+            assert_ne!(ema, ema_before);
+        }
+    }
+}
+
+/// Each float parameter of a module as its own vector, in visiting order.
+struct PerParam(Vec<Vec<f32>>);
+impl burn::module::ModuleVisitor for PerParam {
+    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+        self.0
+            .push(param.val().into_data().try_to_vec::<f32>().unwrap());
+    }
+}
+
+#[test]
+fn every_parameter_of_the_policy_and_critics_trains() {
+    let device = Device::flex();
+    let data = trajectories(12, 8, |traj, t| (traj % 2) as f32 + 0.2 * t as f32);
+    let config = tiny_qt().with_state_loss_weight(1.0);
+    let mut sampler =
+        WindowSampler::from_transitions(&data, ranges(12, 8), config.sampler_config(), 2);
+    let mut trainer = QtTrainer::new(config, 3, 2, &device);
+    let params = |m: &dyn Fn(&mut PerParam)| {
+        let mut p = PerParam(Vec::new());
+        m(&mut p);
+        p.0
+    };
+    let policy_before = params(&|p| trainer.policy.visit(p));
+    let critic_before = params(&|p| trainer.critic.visit(p));
+    for _ in 0..3 {
+        trainer.train_step(&sampler.sample(16));
+    }
+    let policy_after = params(&|p| trainer.policy.visit(p));
+    let critic_after = params(&|p| trainer.critic.visit(p));
+    // A parameter left out of autodiff (e.g. one replaced by a mapped tensor at init) would
+    // keep its initial value; the timestep table only moves at the timesteps seen.
+    for (name, before, after) in [
+        ("policy", policy_before, policy_after),
+        ("critic", critic_before, critic_after),
+    ] {
+        assert_eq!(before.len(), after.len());
+        for (i, (b, a)) in before.iter().zip(&after).enumerate() {
+            assert_ne!(
+                b,
+                a,
+                "{name} parameter #{i} ({} values) did not train",
+                b.len()
+            );
+        }
     }
 }
