@@ -17,7 +17,8 @@ use crate::ctp::Ctp;
 use crate::qt::BatchTensors;
 use crate::sampler::WindowSampler;
 
-/// Means over the real steps of the probe windows. Q is the min of the two critics given.
+/// Means over the real steps of the probe windows. Q is the min of the two critics given; without
+/// critics (DT, BC) every Q field is NaN (null in JSON) and the action gap is still measured.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CriticReport {
     /// Real steps the means are over.
@@ -44,7 +45,7 @@ pub struct CriticReport {
 /// (the same windows for the same seed, so reports along a run are comparable).
 pub fn critic_report(
     policy: &Ctp,
-    critic: &TwinCritic,
+    critic: Option<&TwinCritic>,
     sampler: &WindowSampler,
     gamma: f32,
     windows: usize,
@@ -75,14 +76,17 @@ pub fn critic_report(
     let tensors = BatchTensors::new(&batch, device);
     let states = tensors.states.clone().reshape([windows * k, s]);
     let min_q = |actions: Tensor<2>| -> Vec<f64> {
-        critic
-            .min_q(states.clone(), actions)
-            .into_data()
-            .try_to_vec::<f32>()
-            .expect("f32 Q values")
-            .into_iter()
-            .map(f64::from)
-            .collect()
+        match critic {
+            Some(critic) => critic
+                .min_q(states.clone(), actions)
+                .into_data()
+                .try_to_vec::<f32>()
+                .expect("f32 Q values")
+                .into_iter()
+                .map(f64::from)
+                .collect(),
+            None => vec![f64::NAN; windows * k],
+        }
     };
     let data_actions = tensors.actions.clone().reshape([windows * k, a]);
     let policy_actions = tensors.predict_with(policy).reshape([windows * k, a]);

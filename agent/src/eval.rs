@@ -40,6 +40,10 @@ pub struct EvalResult {
     /// Standard error of the normalised mean over episodes.
     pub stderr_normalized: f64,
     pub episode_lengths: Vec<usize>,
+    /// How many steps (over all episodes) each candidate RTG's action was executed, in the
+    /// order of the candidates (one entry when no critic chooses).
+    #[serde(default)]
+    pub chosen_candidates: Vec<usize>,
 }
 
 /// Mean and standard error of a sample.
@@ -101,6 +105,7 @@ pub fn evaluate(
     let mut returns = vec![0.0f64; e_count];
     let mut lengths = vec![0usize; e_count];
     let mut active = vec![true; e_count];
+    let mut chosen_candidates = vec![0usize; m];
 
     for t in 0..horizon {
         if !active.iter().any(|&x| x) {
@@ -172,6 +177,9 @@ pub fn evaluate(
             _ => vec![0; running.len()],
         };
 
+        for &c in &chosen {
+            chosen_candidates[c] += 1;
+        }
         let mut executed = Vec::with_capacity(e_count);
         let mut next_running = 0;
         for e in 0..e_count {
@@ -224,6 +232,7 @@ pub fn evaluate(
         mean_normalized,
         stderr_normalized,
         episode_lengths: lengths,
+        chosen_candidates,
     })
 }
 

@@ -74,7 +74,7 @@ fn the_report_measures_overestimation_on_terminal_trajectories_and_the_action_ga
         .with_context(3)
         .init(&device)
         .map(&mut Constant(0.0));
-    let report = critic_report(&policy, &critic, &sampler, 1.0, 64, 3, &device);
+    let report = critic_report(&policy, Some(&critic), &sampler, 1.0, 64, 3, &device);
     assert!(report.positions > 64, "{} real steps", report.positions);
     for (name, q) in [
         ("data", report.q_data),
@@ -101,9 +101,13 @@ fn the_report_measures_overestimation_on_terminal_trajectories_and_the_action_ga
         report.action_rms_gap
     );
     // Same seed, same windows, same report.
-    let again = critic_report(&policy, &critic, &sampler, 1.0, 64, 3, &device);
+    let again = critic_report(&policy, Some(&critic), &sampler, 1.0, 64, 3, &device);
     assert_eq!(report.positions, again.positions);
     assert_eq!(report.mc_return, again.mc_return);
+    // Without critics only the action gap is measured.
+    let no_critic = critic_report(&policy, None, &sampler, 1.0, 64, 3, &device);
+    assert!(no_critic.q_data.is_nan() && no_critic.q_policy.is_nan());
+    assert_eq!(no_critic.action_rms_gap, report.action_rms_gap);
 }
 
 #[test]

@@ -135,7 +135,7 @@ fn evaluation_takes_the_candidate_with_the_highest_min_q() {
     let _rng = device_rng();
     let (policy, critic, normalizer, reference, config) = umaze_setup(&device);
     let mut first_states = Vec::new();
-    evaluate(
+    let result = evaluate(
         &policy,
         Some(&critic),
         &normalizer,
@@ -151,6 +151,12 @@ fn evaluation_takes_the_candidate_with_the_highest_min_q() {
     .unwrap();
     // By hand: each candidate's first action, min-Q of each, the argmax executed.
     let m = config.rtg_targets.len();
+    // The choice counts cover every step of every episode, one entry per candidate.
+    assert_eq!(result.chosen_candidates.len(), m);
+    assert_eq!(
+        result.chosen_candidates.iter().sum::<usize>(),
+        result.episode_lengths.iter().sum::<usize>()
+    );
     for (e, executed) in first_states.iter().enumerate() {
         let mut env = make(&config.env_id).unwrap();
         let obs = env.reset(Some(config.seed + e as u64));

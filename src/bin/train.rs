@@ -420,10 +420,22 @@ fn run(args: Args) -> Result<()> {
                     }
                 },
             )?;
-            let line = format!(
+            let mut line = format!(
                 "step {done}: return {:.2}, normalised {:.1} ± {:.1}",
                 result.mean_return, result.mean_normalized, result.stderr_normalized
             );
+            if result.chosen_candidates.len() > 1 {
+                let pairs: Vec<String> = config
+                    .rtg_targets
+                    .iter()
+                    .zip(&result.chosen_candidates)
+                    .map(|(target, count)| format!("{target}: {count}"))
+                    .collect();
+                line.push_str(&format!(
+                    "; steps per RTG candidate {{{}}}",
+                    pairs.join(", ")
+                ));
+            }
             emit(
                 &bar,
                 &mut log,
@@ -445,17 +457,23 @@ fn run(args: Args) -> Result<()> {
                     rec.log("eval/trajectories", &rerun::LineStrips3D::new(strips))?;
                 }
             }
-            if let Some(critic) = &critic_for_report {
+            {
                 let report = qtbench_agent::critic_report(
                     &policy,
-                    critic,
+                    critic_for_report.as_ref(),
                     &sampler,
                     config.discount,
                     CRITIC_PROBE_WINDOWS,
                     CRITIC_PROBE_SEED,
                     &device,
                 );
-                let line = format!(
+                let line = if critic_for_report.is_none() {
+                    format!(
+                        "step {done}: action RMS gap to the data {:.3}",
+                        report.action_rms_gap
+                    )
+                } else {
+                    format!(
                     "step {done}: Q at data {:.1} (MC return {:.1}, over-estimate on terminal-ended {:.1}, corr {:.2}), at policy {:.1}, at zero {:.1}; action RMS gap {:.3}",
                     report.q_data,
                     report.mc_return,
@@ -464,7 +482,8 @@ fn run(args: Args) -> Result<()> {
                     report.q_policy,
                     report.q_zero,
                     report.action_rms_gap
-                );
+                )
+                };
                 emit(
                     &bar,
                     &mut log,
@@ -478,7 +497,10 @@ fn run(args: Args) -> Result<()> {
                         ("q_policy", report.q_policy),
                         ("mc_return", report.mc_return),
                         ("action_rms_gap", report.action_rms_gap),
-                    ] {
+                    ]
+                    .into_iter()
+                    .filter(|(_, value)| value.is_finite())
+                    {
                         rec.log(format!("critic/{name}"), &rerun::Scalars::single(value))?;
                     }
                 }
