@@ -158,6 +158,11 @@ pub struct QtConfig {
     /// initialisation until then, as in the official code).
     #[config(default = 1000)]
     pub ema_start: usize,
+    /// The EMA policy proposes the bootstrap actions with dropout on. The official code never
+    /// puts its EMA model in eval mode, so its target actions carry dropout noise (much as
+    /// TD3's target-policy smoothing, a check on over-estimation).
+    #[config(default = false)]
+    pub target_policy_dropout: bool,
     /// Weight of the next-state prediction loss (MSE from each action token to the next
     /// state in the window). The official QT code adds it to L_DT with weight 1; the paper
     /// does not mention it, so it is off by default.
@@ -436,14 +441,17 @@ fn critic_step(
 }
 
 /// min Q'(s_t, â_t) at every position `[B, K]`, â ~ π_θ'(window): what the n-step targets
-/// bootstrap from. Inference-only networks on inference-only tensors.
+/// bootstrap from. Inference-only networks on inference-only tensors; with `dropout` the EMA
+/// policy proposes its actions with dropout on, as the official code's never-`eval()`ed EMA
+/// model does.
 fn bootstrap_values(
     ema_policy: &Ctp,
     critic_target: &TwinCritic,
     plain: &BatchTensors,
+    dropout: Option<&mut DropoutRng>,
 ) -> Tensor<2> {
     let [b, k, s] = plain.states.dims();
-    let next_actions = plain.predict_with(ema_policy);
+    let next_actions = plain.forward_with(ema_policy, dropout).actions;
     let a = next_actions.dims()[2];
     critic_target
         .min_q(
@@ -452,6 +460,9 @@ fn bootstrap_values(
         )
         .reshape([b, k])
 }
+
+/// Separates the target policy's dropout masks from the online policy's in the same step.
+const TARGET_POLICY_DROPOUT_STREAM: u64 = 0x7a26_e7d0_0b5e_c4f1;
 
 /// burn's device generator (initialisation) is process-wide: two trainers in one
 /// process would interleave their draws. Holding this lock from reseeding to the last draw
@@ -613,7 +624,11 @@ impl QtTrainer {
             || {
                 plain.as_ref().map(|plain| {
                     let online = BatchTensors::new(batch, &device);
-                    let bootstrap = bootstrap_values(ema_policy, critic_target, plain);
+                    let mut dropout = config.target_policy_dropout.then(|| {
+                        DropoutRng::seed_from_u64(step_seed ^ TARGET_POLICY_DROPOUT_STREAM)
+                    });
+                    let bootstrap =
+                        bootstrap_values(ema_policy, critic_target, plain, dropout.as_mut());
                     critic_step(critic, critic_optim, config, &online, plain, bootstrap, lr)
                 })
             },

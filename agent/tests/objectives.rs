@@ -509,3 +509,33 @@ fn every_parameter_of_the_policy_and_critics_trains() {
         }
     }
 }
+
+#[test]
+fn the_target_policy_can_propose_with_dropout_deterministically() {
+    let device = Device::flex();
+    let data = trajectories(12, 8, |traj, t| (traj % 2) as f32 + 0.2 * t as f32);
+    let config = tiny_qt().with_dropout(0.3).with_ema_start(0);
+    let mut sampler =
+        WindowSampler::from_transitions(&data, ranges(12, 8), config.sampler_config(), 6);
+    let batches: Vec<WindowBatch> = (0..3).map(|_| sampler.sample(16)).collect();
+    let run = |dropout: bool| {
+        let mut trainer = QtTrainer::new(
+            config.clone().with_target_policy_dropout(dropout),
+            3,
+            2,
+            &device,
+        );
+        batches
+            .iter()
+            .map(|b| trainer.train_step(b).critic_loss)
+            .collect::<Vec<f64>>()
+    };
+    let (plain, noisy, again) = (run(false), run(true), run(true));
+    // The first critic loss is computed before the targets could differ in anything but the
+    // bootstrap actions, so dropout there must change it; the run repeats from its seed.
+    assert_ne!(
+        plain[0], noisy[0],
+        "dropout on the bootstrap actions changed nothing"
+    );
+    assert_eq!(noisy, again);
+}
