@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use crate::critic::TwinCritic;
 use crate::ctp::Ctp;
 use crate::qt::BatchTensors;
-use crate::sampler::WindowSampler;
+use crate::sampler::{WindowBatch, WindowSampler};
 
 /// Means over the real steps of the probe windows. Q is the min of the two critics given; without
 /// critics (DT, BC) every Q field is NaN (null in JSON) and the action gap is still measured.
@@ -41,98 +41,112 @@ pub struct CriticReport {
     pub action_rms_gap: f64,
 }
 
-/// The report for `policy` and `critic` on `windows` dataset windows drawn with `seed`
-/// (the same windows for the same seed, so reports along a run are comparable).
-pub fn critic_report(
-    policy: &Ctp,
-    critic: Option<&TwinCritic>,
-    sampler: &WindowSampler,
-    gamma: f32,
-    windows: usize,
-    seed: u64,
-    device: &Device,
-) -> CriticReport {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let starts = sampler.draw_starts(&mut rng, windows);
-    let batch = sampler.windows(&starts);
-    let returns = sampler.discounted_returns(gamma);
-    let (k, s, a) = (batch.context, batch.state_dim, batch.action_dim);
+/// Fixed dataset windows with the behaviour's Monte-Carlo return at every step: built once per
+/// run (a pass over the whole dataset), then reported on at every evaluation.
+pub struct CriticProbe {
+    batch: WindowBatch,
+    /// Discounted Monte-Carlo return at every window position (NaN on padding).
+    mc: Vec<f64>,
+    /// Whether the position's trajectory ends terminally, where MC is the behaviour's value.
+    exact: Vec<bool>,
+}
 
-    // The Monte-Carlo return of the transition at every window position, and whether that
-    // transition's trajectory ends terminally (NaN and false on padding).
-    let mut mc = vec![f64::NAN; windows * k];
-    let mut exact = vec![false; windows * k];
-    for (row, &(traj, offset)) in starts.iter().enumerate() {
-        let range = &sampler.trajectories()[traj];
-        let first = range.start + offset;
-        let last = (first + k).min(range.end);
-        let pad = k - (last - first);
-        for (j, t) in (first..last).enumerate() {
-            mc[row * k + pad + j] = returns[t] as f64;
-            exact[row * k + pad + j] = sampler.ends_terminal(traj);
+impl CriticProbe {
+    /// `windows` windows drawn with `seed` as the sampler draws training windows (the same
+    /// windows for the same seed, so reports along a run and across runs are comparable).
+    pub fn new(sampler: &WindowSampler, gamma: f32, windows: usize, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let starts = sampler.draw_starts(&mut rng, windows);
+        let batch = sampler.windows(&starts);
+        let returns = sampler.discounted_returns(gamma);
+        let k = batch.context;
+        let mut mc = vec![f64::NAN; windows * k];
+        let mut exact = vec![false; windows * k];
+        for (row, &(traj, offset)) in starts.iter().enumerate() {
+            let (span, pad) = sampler.window_span(traj, offset);
+            for (j, t) in span.enumerate() {
+                mc[row * k + pad + j] = returns[t] as f64;
+                exact[row * k + pad + j] = sampler.ends_terminal(traj);
+            }
         }
+        Self { batch, mc, exact }
     }
 
-    let tensors = BatchTensors::new(&batch, device);
-    let states = tensors.states.clone().reshape([windows * k, s]);
-    let min_q = |actions: Tensor<2>| -> Vec<f64> {
-        match critic {
-            Some(critic) => critic
-                .min_q(states.clone(), actions)
-                .into_data()
-                .try_to_vec::<f32>()
-                .expect("f32 Q values")
-                .into_iter()
-                .map(f64::from)
-                .collect(),
-            None => vec![f64::NAN; windows * k],
-        }
-    };
-    let data_actions = tensors.actions.clone().reshape([windows * k, a]);
-    let policy_actions = tensors.predict_with(policy).reshape([windows * k, a]);
-    let zero = Tensor::<2>::from_data(
-        TensorData::new(vec![0.0f32; windows * k * a], [windows * k, a]),
-        device,
-    );
-    let q_data = min_q(data_actions.clone());
-    let q_policy = min_q(policy_actions.clone());
-    let q_zero = min_q(zero);
-    let gap: Vec<f32> = (policy_actions - data_actions)
-        .square()
-        .into_data()
-        .try_to_vec::<f32>()
-        .expect("f32 actions");
+    /// The report for `policy` and `critic` (none for DT and BC) on the probe's windows.
+    pub fn report(
+        &self,
+        policy: &Ctp,
+        critic: Option<&TwinCritic>,
+        device: &Device,
+    ) -> CriticReport {
+        let (batch, mc, exact) = (&self.batch, &self.mc, &self.exact);
+        let (windows, k, s, a) = (
+            batch.batch,
+            batch.context,
+            batch.state_dim,
+            batch.action_dim,
+        );
+        let tensors = BatchTensors::new(batch, device);
+        let states = tensors.states.clone().reshape([windows * k, s]);
+        let min_q = |actions: Tensor<2>| -> Vec<f64> {
+            match critic {
+                Some(critic) => critic
+                    .min_q(states.clone(), actions)
+                    .into_data()
+                    .try_to_vec::<f32>()
+                    .expect("f32 Q values")
+                    .into_iter()
+                    .map(f64::from)
+                    .collect(),
+                None => vec![f64::NAN; windows * k],
+            }
+        };
+        let data_actions = tensors.actions.clone().reshape([windows * k, a]);
+        let policy_actions = tensors.predict_with(policy).reshape([windows * k, a]);
+        let zero = Tensor::<2>::from_data(
+            TensorData::new(vec![0.0f32; windows * k * a], [windows * k, a]),
+            device,
+        );
+        let q_data = min_q(data_actions.clone());
+        let q_policy = min_q(policy_actions.clone());
+        let q_zero = min_q(zero);
+        let gap: Vec<f32> = (policy_actions - data_actions)
+            .square()
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("f32 actions");
 
-    let real: Vec<usize> = (0..windows * k).filter(|&i| batch.mask[i] > 0.5).collect();
-    let n = real.len().max(1) as f64;
-    let mean = |v: &dyn Fn(usize) -> f64| real.iter().map(|&i| v(i)).sum::<f64>() / n;
-    let (mq, mm) = (mean(&|i| q_data[i]), mean(&|i| mc[i]));
-    let cov = mean(&|i| (q_data[i] - mq) * (mc[i] - mm));
-    let (vq, vm) = (
-        mean(&|i| (q_data[i] - mq).powi(2)),
-        mean(&|i| (mc[i] - mm).powi(2)),
-    );
-    let terminal: Vec<usize> = real.iter().copied().filter(|&i| exact[i]).collect();
-    let overestimate_terminal = if terminal.is_empty() {
-        f64::NAN
-    } else {
-        terminal.iter().map(|&i| q_data[i] - mc[i]).sum::<f64>() / terminal.len() as f64
-    };
-    CriticReport {
-        positions: real.len(),
-        q_data: mq,
-        q_policy: mean(&|i| q_policy[i]),
-        q_zero: mean(&|i| q_zero[i]),
-        mc_return: mm,
-        overestimate_terminal,
-        q_mc_correlation: cov / (vq * vm).sqrt().max(f64::MIN_POSITIVE),
-        action_rms_gap: (mean(&|i| {
-            gap[i * a..(i + 1) * a]
-                .iter()
-                .map(|&g| g as f64)
-                .sum::<f64>()
-                / a as f64
-        }))
-        .sqrt(),
+        let real: Vec<usize> = (0..windows * k).filter(|&i| batch.mask[i] > 0.5).collect();
+        let n = real.len().max(1) as f64;
+        let mean = |v: &dyn Fn(usize) -> f64| real.iter().map(|&i| v(i)).sum::<f64>() / n;
+        let (mq, mm) = (mean(&|i| q_data[i]), mean(&|i| mc[i]));
+        let cov = mean(&|i| (q_data[i] - mq) * (mc[i] - mm));
+        let (vq, vm) = (
+            mean(&|i| (q_data[i] - mq).powi(2)),
+            mean(&|i| (mc[i] - mm).powi(2)),
+        );
+        let terminal: Vec<usize> = real.iter().copied().filter(|&i| exact[i]).collect();
+        let overestimate_terminal = if terminal.is_empty() {
+            f64::NAN
+        } else {
+            terminal.iter().map(|&i| q_data[i] - mc[i]).sum::<f64>() / terminal.len() as f64
+        };
+        CriticReport {
+            positions: real.len(),
+            q_data: mq,
+            q_policy: mean(&|i| q_policy[i]),
+            q_zero: mean(&|i| q_zero[i]),
+            mc_return: mm,
+            overestimate_terminal,
+            q_mc_correlation: cov / (vq * vm).sqrt().max(f64::MIN_POSITIVE),
+            action_rms_gap: (mean(&|i| {
+                gap[i * a..(i + 1) * a]
+                    .iter()
+                    .map(|&g| g as f64)
+                    .sum::<f64>()
+                    / a as f64
+            }))
+            .sqrt(),
+        }
     }
 }

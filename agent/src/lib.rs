@@ -23,7 +23,7 @@ pub mod targets;
 pub mod threads;
 
 pub use allocator::keep_freed_tensor_memory;
-pub use diagnostics::{critic_report, CriticReport};
+pub use diagnostics::{CriticProbe, CriticReport};
 pub use eval::{evaluate, EvalConfig, EvalResult};
 pub use qt::{Method, QtConfig, QtTrainer, Selection, StepMetrics};
 pub use sampler::{SamplerConfig, StateNormalizer, WindowBatch, WindowSampler};

@@ -123,6 +123,24 @@ pub struct SamplerConfig {
     pub timeouts_are_terminal: bool,
 }
 
+/// `count` starts `(trajectory, offset)`: a transition drawn uniformly (so trajectories come
+/// ∝ length, from their cumulative lengths), then an offset uniform within its trajectory.
+fn draw_starts(
+    cumulative: &[usize],
+    trajectories: &[Range<usize>],
+    rng: &mut impl Rng,
+    count: usize,
+) -> Vec<(usize, usize)> {
+    let total = *cumulative.last().expect("dataset has trajectories");
+    (0..count)
+        .map(|_| {
+            let x = rng.random_range(0..total);
+            let traj = cumulative.partition_point(|&c| c <= x);
+            (traj, rng.random_range(0..trajectories[traj].len()))
+        })
+        .collect()
+}
+
 /// Samples [`WindowBatch`]es from a dataset's trajectories.
 #[derive(Debug, Clone)]
 pub struct WindowSampler {
@@ -212,23 +230,23 @@ impl WindowSampler {
 
     /// `batch` windows drawn with the sampler's generator.
     pub fn sample(&mut self, batch: usize) -> WindowBatch {
-        let mut rng = std::mem::replace(&mut self.rng, ChaCha8Rng::seed_from_u64(0));
-        let picks = self.draw_starts(&mut rng, batch);
-        self.rng = rng;
+        let picks = draw_starts(&self.cumulative, &self.trajectories, &mut self.rng, batch);
         self.windows(&picks)
     }
 
-    /// `count` window starts `(trajectory, offset)`: trajectories ∝ length, offsets uniform.
+    /// `count` window starts `(trajectory, offset)` drawn with `rng` as [`Self::sample`] draws
+    /// them: trajectories ∝ length, offsets uniform.
     pub fn draw_starts(&self, rng: &mut impl Rng, count: usize) -> Vec<(usize, usize)> {
-        let total = *self.cumulative.last().expect("dataset has trajectories");
-        (0..count)
-            .map(|_| {
-                let x = rng.random_range(0..total);
-                let traj = self.cumulative.partition_point(|&c| c <= x);
-                let len = self.trajectories[traj].len();
-                (traj, rng.random_range(0..len))
-            })
-            .collect()
+        draw_starts(&self.cumulative, &self.trajectories, rng, count)
+    }
+
+    /// The transitions a window starting at `(trajectory, offset)` holds, and how many padding
+    /// steps precede them: the window's position `pad + j` holds transition `span.start + j`.
+    pub fn window_span(&self, traj: usize, offset: usize) -> (Range<usize>, usize) {
+        let range = &self.trajectories[traj];
+        let start = range.start + offset;
+        let end = (start + self.config.context).min(range.end);
+        (start..end, self.config.context - (end - start))
     }
 
     /// The discounted Monte-Carlo return Σ_{j≥t} γ^{j−t} r_j of every transition to the end of
@@ -270,10 +288,8 @@ impl WindowSampler {
         };
         for (row, &(traj, offset)) in picks.iter().enumerate() {
             let range = &self.trajectories[traj];
-            let start = range.start + offset;
-            let end = (start + k).min(range.end);
-            let pad = k - (end - start);
-            for (j, t) in (start..end).enumerate() {
+            let (span, pad) = self.window_span(traj, offset);
+            for (j, t) in span.enumerate() {
                 let pos = row * k + pad + j;
                 self.normalizer.normalize_into(
                     &self.observations[t * s..(t + 1) * s],

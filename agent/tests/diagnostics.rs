@@ -4,7 +4,7 @@ use burn::module::{Module, ModuleMapper, Param};
 use burn::tensor::{Device, Tensor};
 use qtbench_agent::critic::CriticConfig;
 use qtbench_agent::ctp::CtpConfig;
-use qtbench_agent::{critic_report, SamplerConfig, WindowSampler};
+use qtbench_agent::{CriticProbe, SamplerConfig, WindowSampler};
 use qtbench_datasets::Transitions;
 
 /// Zeroes every parameter except 1-element vectors (a Q network's output bias), set to `value`:
@@ -74,7 +74,8 @@ fn the_report_measures_overestimation_on_terminal_trajectories_and_the_action_ga
         .with_context(3)
         .init(&device)
         .map(&mut Constant(0.0));
-    let report = critic_report(&policy, Some(&critic), &sampler, 1.0, 64, 3, &device);
+    let probe = CriticProbe::new(&sampler, 1.0, 64, 3);
+    let report = probe.report(&policy, Some(&critic), &device);
     assert!(report.positions > 64, "{} real steps", report.positions);
     for (name, q) in [
         ("data", report.q_data),
@@ -101,11 +102,11 @@ fn the_report_measures_overestimation_on_terminal_trajectories_and_the_action_ga
         report.action_rms_gap
     );
     // Same seed, same windows, same report.
-    let again = critic_report(&policy, Some(&critic), &sampler, 1.0, 64, 3, &device);
+    let again = CriticProbe::new(&sampler, 1.0, 64, 3).report(&policy, Some(&critic), &device);
     assert_eq!(report.positions, again.positions);
     assert_eq!(report.mc_return, again.mc_return);
     // Without critics only the action gap is measured.
-    let no_critic = critic_report(&policy, None, &sampler, 1.0, 64, 3, &device);
+    let no_critic = probe.report(&policy, None, &device);
     assert!(no_critic.q_data.is_nan() && no_critic.q_policy.is_nan());
     assert_eq!(no_critic.action_rms_gap, report.action_rms_gap);
 }

@@ -13,7 +13,8 @@ use qtbench_agent::checkpoint;
 use qtbench_agent::presets::task_hyperparameters;
 use qtbench_agent::targets::TargetKind;
 use qtbench_agent::{
-    evaluate, EvalConfig, EvalResult, Method, QtConfig, QtTrainer, Selection, WindowSampler,
+    evaluate, CriticProbe, EvalConfig, EvalResult, Method, QtConfig, QtTrainer, Selection,
+    WindowSampler,
 };
 use qtbench_datasets::format::write_atomic;
 use serde::{Deserialize, Serialize};
@@ -337,6 +338,12 @@ fn run(args: Args) -> Result<()> {
         selection: config.selection,
         delayed_reward: config.delayed_reward,
     };
+    let probe = CriticProbe::new(
+        &sampler,
+        config.discount,
+        CRITIC_PROBE_WINDOWS,
+        CRITIC_PROBE_SEED,
+    );
     let eval_every = args.eval_every.unwrap_or((config.steps / 5).max(1));
     let mut log = OpenOptions::new()
         .create(true)
@@ -458,15 +465,7 @@ fn run(args: Args) -> Result<()> {
                 }
             }
             {
-                let report = qtbench_agent::critic_report(
-                    &policy,
-                    critic_for_report.as_ref(),
-                    &sampler,
-                    config.discount,
-                    CRITIC_PROBE_WINDOWS,
-                    CRITIC_PROBE_SEED,
-                    &device,
-                );
+                let report = probe.report(&policy, critic_for_report.as_ref(), &device);
                 let line = if critic_for_report.is_none() {
                     format!(
                         "step {done}: action RMS gap to the data {:.3}",
