@@ -18,6 +18,22 @@ fn device_rng() -> std::sync::MutexGuard<'static, ()> {
         .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
+/// An untrained one-block policy (H 16, one head, context `k`) and critics (H 16).
+fn tiny_networks(
+    s: usize,
+    a: usize,
+    k: usize,
+    device: &Device,
+) -> (qtbench_agent::ctp::Ctp, qtbench_agent::critic::TwinCritic) {
+    let policy = CtpConfig::new(s, a)
+        .with_hidden(16)
+        .with_layers(1)
+        .with_heads(1)
+        .with_context(k)
+        .init(device);
+    (policy, CriticConfig::new(s, a).with_hidden(16).init(device))
+}
+
 #[test]
 fn batched_episodes_match_episodes_run_alone() {
     let device = Device::default();
@@ -25,13 +41,7 @@ fn batched_episodes_match_episodes_run_alone() {
     device.seed(3);
     // An untrained policy on the hopper: episodes fall at different times.
     let (s, a) = (11, 3);
-    let policy = CtpConfig::new(s, a)
-        .with_hidden(16)
-        .with_layers(1)
-        .with_heads(1)
-        .with_context(4)
-        .init(&device);
-    let critic = CriticConfig::new(s, a).with_hidden(16).init(&device);
+    let (policy, critic) = tiny_networks(s, a, 4, &device);
     let normalizer = StateNormalizer {
         mean: vec![0.0; s],
         // A small std magnifies the reset noise, so the untrained policy acts differently per episode.
@@ -95,13 +105,7 @@ fn umaze_setup(
 ) {
     device.seed(5);
     let (s, a) = (4, 2);
-    let policy = CtpConfig::new(s, a)
-        .with_hidden(16)
-        .with_layers(1)
-        .with_heads(1)
-        .with_context(3)
-        .init(device);
-    let critic = CriticConfig::new(s, a).with_hidden(16).init(device);
+    let (policy, critic) = tiny_networks(s, a, 3, device);
     let normalizer = StateNormalizer {
         mean: vec![2.0, 2.0, 0.0, 0.0],
         std: vec![1.0, 1.0, 1.0, 1.0],
