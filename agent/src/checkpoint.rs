@@ -9,6 +9,7 @@ use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
 use serde::{de::DeserializeOwned, Serialize};
 
+use crate::cql::{CqlConfig, CqlTrainer};
 use crate::qt::{QtConfig, QtTrainer};
 
 /// Errors while saving or restoring a checkpoint; each names the path.
@@ -71,43 +72,18 @@ fn load_optimizer(
     fresh.load(&file).map_err(|e| format_err(&file, e))
 }
 
-/// Saves the trainer and `extra` (caller state such as the log of evaluations) under `dir`.
-pub fn save<E: Serialize>(
-    trainer: &QtTrainer,
-    extra: &E,
+/// Writes a checkpoint directory atomically: `fill` writes the files into a temporary
+/// directory, which then replaces `dir` (the old one is removed only after the rename).
+fn write_dir(
     dir: &Path,
+    fill: impl FnOnce(&Path) -> Result<(), CheckpointError>,
 ) -> Result<(), CheckpointError> {
     let tmp = dir.with_extension("partial");
     if tmp.exists() {
         fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
     }
     fs::create_dir_all(&tmp).map_err(io(&tmp))?;
-    save_module(&trainer.policy, &tmp, "policy")?;
-    save_module(&trainer.ema_policy, &tmp, "ema_policy")?;
-    save_module(&trainer.critic, &tmp, "critic")?;
-    save_module(&trainer.critic_target, &tmp, "critic_target")?;
-    let file = bpk(&tmp, "actor_optim");
-    trainer
-        .actor_optim
-        .save(&file)
-        .map_err(|e| format_err(&file, e))?;
-    let file = bpk(&tmp, "critic_optim");
-    trainer
-        .critic_optim
-        .save(&file)
-        .map_err(|e| format_err(&file, e))?;
-    let state = serde_json::json!({
-        "step": trainer.step,
-        "dims": trainer.dims(),
-        "config": trainer.config,
-        "extra": extra,
-    });
-    let state_path = tmp.join("state.json");
-    fs::write(
-        &state_path,
-        serde_json::to_vec_pretty(&state).expect("serialisable"),
-    )
-    .map_err(io(&state_path))?;
+    fill(&tmp)?;
     let old = dir.with_extension("old");
     if dir.exists() {
         fs::rename(dir, &old).map_err(io(dir))?;
@@ -119,19 +95,41 @@ pub fn save<E: Serialize>(
     Ok(())
 }
 
-/// Restores a trainer saved by [`save`] with the same configuration and dimensions.
-pub fn load<E: DeserializeOwned>(
-    config: &QtConfig,
+fn save_optimizer(
+    optimizer: &ModuleOptimizer,
+    dir: &Path,
+    name: &str,
+) -> Result<(), CheckpointError> {
+    let file = bpk(dir, name);
+    optimizer.save(&file).map_err(|e| format_err(&file, e))
+}
+
+fn write_state(dir: &Path, state: serde_json::Value) -> Result<(), CheckpointError> {
+    let state_path = dir.join("state.json");
+    fs::write(
+        &state_path,
+        serde_json::to_vec_pretty(&state).expect("serialisable"),
+    )
+    .map_err(io(&state_path))
+}
+
+/// The saved state, checked against the configuration and dimensions of the resuming run;
+/// returns (step, extra).
+fn read_state<C, E>(
+    dir: &Path,
+    config: &C,
     state_dim: usize,
     action_dim: usize,
-    device: &Device,
-    dir: &Path,
-) -> Result<(QtTrainer, E), CheckpointError> {
+) -> Result<(usize, E), CheckpointError>
+where
+    C: DeserializeOwned + PartialEq + std::fmt::Debug,
+    E: DeserializeOwned,
+{
     let state_path = dir.join("state.json");
     let text = fs::read(&state_path).map_err(io(&state_path))?;
     let state: serde_json::Value =
         serde_json::from_slice(&text).map_err(|e| format_err(&state_path, e))?;
-    let saved: QtConfig =
+    let saved: C =
         serde_json::from_value(state["config"].clone()).map_err(|e| format_err(&state_path, e))?;
     if saved != *config {
         return Err(CheckpointError::ConfigMismatch {
@@ -148,6 +146,48 @@ pub fn load<E: DeserializeOwned>(
             ),
         });
     }
+    let step = state["step"]
+        .as_u64()
+        .ok_or_else(|| format_err(&state_path, "missing `step`"))? as usize;
+    let extra =
+        serde_json::from_value(state["extra"].clone()).map_err(|e| format_err(&state_path, e))?;
+    Ok((step, extra))
+}
+
+/// Saves the trainer and `extra` (caller state such as the log of evaluations) under `dir`.
+pub fn save<E: Serialize>(
+    trainer: &QtTrainer,
+    extra: &E,
+    dir: &Path,
+) -> Result<(), CheckpointError> {
+    write_dir(dir, |tmp| {
+        save_module(&trainer.policy, tmp, "policy")?;
+        save_module(&trainer.ema_policy, tmp, "ema_policy")?;
+        save_module(&trainer.critic, tmp, "critic")?;
+        save_module(&trainer.critic_target, tmp, "critic_target")?;
+        save_optimizer(&trainer.actor_optim, tmp, "actor_optim")?;
+        save_optimizer(&trainer.critic_optim, tmp, "critic_optim")?;
+        write_state(
+            tmp,
+            serde_json::json!({
+                "step": trainer.step,
+                "dims": trainer.dims(),
+                "config": trainer.config,
+                "extra": extra,
+            }),
+        )
+    })
+}
+
+/// Restores a trainer saved by [`save`] with the same configuration and dimensions.
+pub fn load<E: DeserializeOwned>(
+    config: &QtConfig,
+    state_dim: usize,
+    action_dim: usize,
+    device: &Device,
+    dir: &Path,
+) -> Result<(QtTrainer, E), CheckpointError> {
+    let (step, extra) = read_state(dir, config, state_dim, action_dim)?;
     let mut trainer = QtTrainer::new(config.clone(), state_dim, action_dim, device);
     trainer.policy = load_module(trainer.policy, dir, "policy")?;
     trainer.ema_policy = load_module(trainer.ema_policy, dir, "ema_policy")?;
@@ -155,10 +195,58 @@ pub fn load<E: DeserializeOwned>(
     trainer.critic_target = load_module(trainer.critic_target, dir, "critic_target")?;
     trainer.actor_optim = load_optimizer(&mut trainer.actor_optim, dir, "actor_optim")?;
     trainer.critic_optim = load_optimizer(&mut trainer.critic_optim, dir, "critic_optim")?;
-    trainer.step = state["step"]
-        .as_u64()
-        .ok_or_else(|| format_err(&state_path, "missing `step`"))? as usize;
-    let extra =
-        serde_json::from_value(state["extra"].clone()).map_err(|e| format_err(&state_path, e))?;
+    trainer.step = step;
     Ok((trainer, extra))
+}
+
+/// Saves a CQL trainer (actor, critics, targets, both temperatures, four optimisers) and
+/// `extra` under `dir`.
+pub fn save_cql<E: Serialize>(
+    trainer: &CqlTrainer,
+    extra: &E,
+    dir: &Path,
+) -> Result<(), CheckpointError> {
+    write_dir(dir, |tmp| {
+        save_module(&trainer.actor, tmp, "actor")?;
+        save_module(&trainer.critic, tmp, "critic")?;
+        save_module(&trainer.critic_target, tmp, "critic_target")?;
+        save_module(&trainer.log_alpha, tmp, "log_alpha")?;
+        save_module(&trainer.log_alpha_prime, tmp, "log_alpha_prime")?;
+        save_optimizer(&trainer.actor_optim, tmp, "actor_optim")?;
+        save_optimizer(&trainer.critic_optim, tmp, "critic_optim")?;
+        save_optimizer(&trainer.alpha_optim, tmp, "alpha_optim")?;
+        save_optimizer(&trainer.alpha_prime_optim, tmp, "alpha_prime_optim")?;
+        write_state(
+            tmp,
+            serde_json::json!({
+                "step": trainer.step,
+                "dims": trainer.dims(),
+                "config": trainer.config,
+                "extra": extra,
+            }),
+        )
+    })
+}
+
+/// Restores a CQL trainer saved by [`save_cql`] with the same configuration and dimensions.
+pub fn load_cql<E: DeserializeOwned>(
+    config: &CqlConfig,
+    state_dim: usize,
+    action_dim: usize,
+    device: &Device,
+    dir: &Path,
+) -> Result<(CqlTrainer, E), CheckpointError> {
+    let (step, extra) = read_state(dir, config, state_dim, action_dim)?;
+    let mut t = CqlTrainer::new(config.clone(), state_dim, action_dim, device);
+    t.actor = load_module(t.actor, dir, "actor")?;
+    t.critic = load_module(t.critic, dir, "critic")?;
+    t.critic_target = load_module(t.critic_target, dir, "critic_target")?;
+    t.log_alpha = load_module(t.log_alpha, dir, "log_alpha")?;
+    t.log_alpha_prime = load_module(t.log_alpha_prime, dir, "log_alpha_prime")?;
+    t.actor_optim = load_optimizer(&mut t.actor_optim, dir, "actor_optim")?;
+    t.critic_optim = load_optimizer(&mut t.critic_optim, dir, "critic_optim")?;
+    t.alpha_optim = load_optimizer(&mut t.alpha_optim, dir, "alpha_optim")?;
+    t.alpha_prime_optim = load_optimizer(&mut t.alpha_prime_optim, dir, "alpha_prime_optim")?;
+    t.step = step;
+    Ok((t, extra))
 }

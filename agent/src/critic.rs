@@ -1,11 +1,25 @@
-//! Twin Q(s, a) critics: MLPs with Mish activations on (normalised state, action).
+//! Twin Q(s, a) critics: MLPs on (normalised state, action), Mish as in the QT code or ReLU
+//! with orthogonal initialisation as in CORL's CQL.
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::nn::{Linear, LinearConfig};
+use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
 
-/// Shape of each critic. Defaults are the QT code's: 3 hidden layers of 256, Mish.
+/// The hidden layers' non-linearity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Activation {
+    /// QT's critics.
+    #[default]
+    Mish,
+    /// CQL's (CORL) critics and actor.
+    Relu,
+}
+
+/// Shape of each critic. Defaults are the QT code's: 3 hidden layers of 256, Mish, burn's
+/// (PyTorch's) default initialisation.
 #[derive(Config, Debug, PartialEq)]
 pub struct CriticConfig {
     pub state_dim: usize,
@@ -14,12 +28,30 @@ pub struct CriticConfig {
     pub hidden: usize,
     #[config(default = 3)]
     pub hidden_layers: usize,
+    #[config(default = "Activation::Mish")]
+    pub activation: Activation,
+    /// CORL's `orthogonal_init`: hidden weights orthogonal with gain √2, the output layer
+    /// orthogonal with gain 0.01, biases 0.
+    #[config(default = false)]
+    pub orthogonal_init: bool,
 }
 
 /// One Q network.
 #[derive(Module, Debug)]
 pub struct QNetwork {
     layers: Vec<Linear>,
+    /// ReLU instead of Mish (a plain flag: a module's fields must be modules).
+    relu: bool,
+}
+
+/// A linear layer with weights from `initializer` and a zero bias (a fresh parameter, not a
+/// mapped one: mapping would detach it from autodiff).
+pub fn linear_with(d_in: usize, d_out: usize, initializer: Initializer, device: &Device) -> Linear {
+    let mut layer = LinearConfig::new(d_in, d_out)
+        .with_initializer(initializer)
+        .init(device);
+    layer.bias = Some(Initializer::Zeros.init([d_out], device));
+    layer
 }
 
 impl QNetwork {
@@ -30,7 +62,11 @@ impl QNetwork {
         for (i, layer) in self.layers.iter().enumerate() {
             x = layer.forward(x);
             if i < last {
-                x = mish(x);
+                x = if self.relu {
+                    burn::tensor::activation::relu(x)
+                } else {
+                    mish(x)
+                };
             }
         }
         x
@@ -78,11 +114,27 @@ impl CriticConfig {
         let mut widths = vec![self.state_dim + self.action_dim];
         widths.extend(std::iter::repeat_n(self.hidden, self.hidden_layers));
         widths.push(1);
+        let last = widths.len() - 2;
         QNetwork {
             layers: widths
                 .windows(2)
-                .map(|w| LinearConfig::new(w[0], w[1]).init(device))
+                .enumerate()
+                .map(|(i, w)| match (self.orthogonal_init, i == last) {
+                    (false, _) => LinearConfig::new(w[0], w[1]).init(device),
+                    (true, false) => linear_with(
+                        w[0],
+                        w[1],
+                        Initializer::Orthogonal {
+                            gain: std::f64::consts::SQRT_2,
+                        },
+                        device,
+                    ),
+                    (true, true) => {
+                        linear_with(w[0], w[1], Initializer::Orthogonal { gain: 1e-2 }, device)
+                    }
+                })
                 .collect(),
+            relu: self.activation == Activation::Relu,
         }
     }
 

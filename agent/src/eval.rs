@@ -12,6 +12,7 @@ use crate::critic::TwinCritic;
 use crate::ctp::Ctp;
 use crate::qt::Selection;
 use crate::sampler::StateNormalizer;
+use crate::tanh_gaussian::TanhGaussianActor;
 
 /// The evaluation protocol, identical for every method.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -233,6 +234,74 @@ pub fn evaluate(
         stderr_normalized,
         episode_lengths: lengths,
         chosen_candidates,
+    })
+}
+
+/// Runs `config.episodes` episodes of a Markovian `actor` (CQL) in `config.env_id` under the
+/// same protocol as [`evaluate`] (the same reset seeds, horizon and normalisation), acting
+/// with its deterministic action max_action·tanh(mean). `config`'s context and RTG fields are
+/// not used.
+pub fn evaluate_actor(
+    actor: &TanhGaussianActor,
+    normalizer: &StateNormalizer,
+    reference: &ReferenceScores,
+    config: &EvalConfig,
+    device: &Device,
+    mut on_step: impl FnMut(usize, &[Vec<f32>]),
+) -> Result<EvalResult, EnvError> {
+    let e_count = config.episodes;
+    let mut envs = (0..e_count)
+        .map(|_| make(&config.env_id))
+        .collect::<Result<Vec<_>, _>>()?;
+    let s = envs[0].observation_dim();
+    let a = envs[0].action_space().dim();
+    let horizon = envs[0].max_episode_steps();
+    let mut observations: Vec<Vec<f32>> = envs
+        .iter_mut()
+        .enumerate()
+        .map(|(e, env)| env.reset(Some(config.seed + e as u64)))
+        .collect();
+    let mut returns = vec![0.0f64; e_count];
+    let mut lengths = vec![0usize; e_count];
+    let mut active = vec![true; e_count];
+    for t in 0..horizon {
+        let running: Vec<usize> = (0..e_count).filter(|&e| active[e]).collect();
+        if running.is_empty() {
+            break;
+        }
+        let mut states = vec![0.0f32; running.len() * s];
+        for (r, &e) in running.iter().enumerate() {
+            normalizer.normalize_into(&observations[e], &mut states[r * s..(r + 1) * s]);
+        }
+        let actions = actor
+            .deterministic(Tensor::from_data(
+                TensorData::new(states, [running.len(), s]),
+                device,
+            ))
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("f32 actions");
+        for (r, &e) in running.iter().enumerate() {
+            let step = envs[e].step(&actions[r * a..(r + 1) * a])?;
+            returns[e] += step.reward as f64;
+            lengths[e] += 1;
+            active[e] = !(step.terminated || step.truncated);
+            observations[e] = step.observation;
+        }
+        on_step(t, &observations);
+    }
+    let steps = lengths.iter().sum();
+    let normalized: Vec<f64> = returns.iter().map(|&r| reference.normalize(r)).collect();
+    let (mean_normalized, stderr_normalized) = mean_stderr(&normalized);
+    Ok(EvalResult {
+        mean_return: mean_stderr(&returns).0,
+        returns,
+        normalized,
+        mean_normalized,
+        stderr_normalized,
+        episode_lengths: lengths,
+        // One "candidate": the actor's own action.
+        chosen_candidates: vec![steps],
     })
 }
 

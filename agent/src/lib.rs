@@ -1,5 +1,5 @@
-//! qtbench agents in burn: the Q-value regularised transformer (QT) and the baselines that
-//! share its code (DT, BC).
+//! qtbench agents in burn: the Q-value regularised transformer (QT), the baselines that share
+//! its code (DT, BC, QDT's relabelled DT) and CQL.
 //!
 //! The agent knows environments only through [`qtbench_envs::Env`] and data only through
 //! [`qtbench_datasets::Dataset`].
@@ -7,6 +7,7 @@
 pub mod allocator;
 pub mod attention;
 pub mod checkpoint;
+pub mod cql;
 pub mod critic;
 pub mod ctp;
 pub mod diagnostics;
@@ -16,15 +17,20 @@ pub mod gpt_block;
 pub mod grad_clip;
 pub mod grad_sum;
 pub mod presets;
+pub mod qdt;
 pub mod qt;
 pub mod sampler;
 pub mod soft_update;
+pub mod tanh_gaussian;
 pub mod targets;
 pub mod threads;
+pub mod transitions;
 
 pub use allocator::keep_freed_tensor_memory;
+pub use cql::{CqlConfig, CqlMetrics, CqlTrainer};
 pub use diagnostics::{CriticProbe, CriticReport};
-pub use eval::{evaluate, EvalConfig, EvalResult};
+pub use eval::{evaluate, evaluate_actor, EvalConfig, EvalResult};
 pub use qt::{Method, QtConfig, QtTrainer, Selection, StepMetrics};
 pub use sampler::{SamplerConfig, StateNormalizer, WindowBatch, WindowSampler};
 pub use threads::on_tensor_threads;
+pub use transitions::{TransitionBatch, TransitionSampler};

@@ -469,7 +469,7 @@ const TARGET_POLICY_DROPOUT_STREAM: u64 = 0x7a26_e7d0_0b5e_c4f1;
 /// keeps every run reproducible from its seed.
 static DEVICE_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-fn device_rng_lock() -> std::sync::MutexGuard<'static, ()> {
+pub(crate) fn device_rng_lock() -> std::sync::MutexGuard<'static, ()> {
     DEVICE_RNG
         .lock()
         .unwrap_or_else(|poisoned| poisoned.into_inner())

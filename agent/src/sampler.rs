@@ -153,6 +153,8 @@ pub struct WindowSampler {
     rtg: Vec<f32>,
     /// Whether each trajectory ends in a state that must not be bootstrapped from.
     ends_terminal: Vec<bool>,
+    /// QDT's relabelled returns-to-go, when the windows take them (see [`Self::windows`]).
+    relabelled: Option<Vec<f32>>,
     observations: Vec<f32>,
     actions: Vec<f32>,
     rewards: Vec<f32>,
@@ -197,6 +199,7 @@ impl WindowSampler {
             cumulative,
             rtg,
             ends_terminal,
+            relabelled: None,
             observations: data.observations.clone(),
             actions: data.actions.clone(),
             rewards: data.rewards.clone(),
@@ -221,6 +224,19 @@ impl WindowSampler {
     /// Undiscounted return-to-go at every transition.
     pub fn returns_to_go(&self) -> &[f32] {
         &self.rtg
+    }
+
+    /// Windows take QDT's relabelled returns-to-go `rtg` (one per transition, unscaled) at
+    /// their last real step; earlier steps stay consistent with the true rewards from there,
+    /// rtg_j = r_j + rtg_{j+1} (Yamagata et al. 2023).
+    pub fn with_relabelled_returns(mut self, rtg: Vec<f32>) -> Self {
+        assert_eq!(
+            rtg.len(),
+            self.rtg.len(),
+            "one relabelled return per transition"
+        );
+        self.relabelled = Some(rtg);
+        self
     }
 
     /// Restarts the sampler's generator from `seed`.
@@ -289,6 +305,12 @@ impl WindowSampler {
         for (row, &(traj, offset)) in picks.iter().enumerate() {
             let range = &self.trajectories[traj];
             let (span, pad) = self.window_span(traj, offset);
+            // The true return-to-go shifted so the last step takes the relabelled one: every
+            // step keeps rtg_j − rtg_{j+1} = r_j.
+            let shift = match &self.relabelled {
+                Some(relabelled) => relabelled[span.end - 1] - self.rtg[span.end - 1],
+                None => 0.0,
+            };
             for (j, t) in span.enumerate() {
                 let pos = row * k + pad + j;
                 self.normalizer.normalize_into(
@@ -298,7 +320,7 @@ impl WindowSampler {
                 out.actions[pos * a..(pos + 1) * a]
                     .copy_from_slice(&self.actions[t * a..(t + 1) * a]);
                 out.rewards[pos] = self.rewards[t];
-                out.returns_to_go[pos] = self.rtg[t] / self.config.rtg_scale;
+                out.returns_to_go[pos] = (self.rtg[t] + shift) / self.config.rtg_scale;
                 out.timesteps[pos] = (t - range.start).min(self.config.max_timestep - 1) as i64;
                 out.mask[pos] = 1.0;
                 if t + 1 == range.end && self.ends_terminal[traj] {

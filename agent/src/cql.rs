@@ -1,0 +1,466 @@
+//! Conservative Q-learning (Kumar et al. 2020) as CORL's `algorithms/offline/cql.py` runs it:
+//! SAC with twin critics, automatic entropy tuning and the conservative penalty.
+//!
+//! One call of [`CqlTrainer::train_step`] is one `ContinuousCQL.train` of CORL, every loss
+//! computed from the parameters before any update, then the updates in CORL's order:
+//!
+//! 1. ã, log π(ã|s) ~ π(s); α-loss −log α·(log π + H̄), H̄ = −|A|             (`entropy`)
+//! 2. policy loss α·log π − min Q(s, ã)                                          (`policy`)
+//! 3. TD target r + γ(1 − d)·min Q′(s′, a′), a′ ~ π(s′)                       (`critic`)
+//! 4. conservative penalty: logsumexp over 10 uniform, 10 π(s) and 10 π(s′) actions at s,
+//!    each less its log-density (importance sampling), minus Q(s, a_data); weighted by
+//!    `cql_alpha`, or by a Lagrange multiplier α′ that holds the gap at `target_action_gap`
+//! 5. Adam steps of α, π, Q (and α′); Polyak Q′ ← (1 − τ)Q′ + τQ
+
+use burn::config::Config;
+use burn::module::{Module, Param};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+use crate::critic::{Activation, CriticConfig, TwinCritic};
+use crate::soft_update::soft_update;
+use crate::tanh_gaussian::{TanhGaussianActor, TanhGaussianConfig};
+use crate::transitions::TransitionBatch;
+
+/// Every hyper-parameter of CQL. Defaults are CORL's `TrainConfig` (its locomotion configs);
+/// [`CqlConfig::for_maze2d`] gives its maze2d ones.
+#[derive(Config, Debug, PartialEq)]
+pub struct CqlConfig {
+    /// Hidden width of the actor and both critics (CORL: 256).
+    #[config(default = 256)]
+    pub hidden: usize,
+    /// Hidden layers of each critic (`q_n_hidden_layers`); the actor has 3.
+    #[config(default = 3)]
+    pub critic_layers: usize,
+    #[config(default = 3)]
+    pub actor_layers: usize,
+    #[config(default = 256)]
+    pub batch_size: usize,
+    #[config(default = 0.99)]
+    pub discount: f64,
+    /// Learning rate of the actor and of the entropy temperature.
+    #[config(default = 3e-5)]
+    pub policy_lr: f64,
+    /// Learning rate of the critics and of the Lagrange multiplier.
+    #[config(default = 3e-4)]
+    pub qf_lr: f64,
+    /// Adam's ε (PyTorch's default).
+    #[config(default = 1e-8)]
+    pub adam_epsilon: f64,
+    /// Polyak rate τ of the target critics (`soft_target_update_rate`).
+    #[config(default = 0.005)]
+    pub tau: f64,
+    /// Learn α towards the target entropy −|A|; otherwise α = `alpha_multiplier`.
+    #[config(default = true)]
+    pub automatic_entropy_tuning: bool,
+    #[config(default = 1.0)]
+    pub alpha_multiplier: f64,
+    /// Subtract α·log π(a′|s′) from the bootstrap value.
+    #[config(default = false)]
+    pub backup_entropy: bool,
+    /// Sampled actions per state for each of the penalty's three proposals.
+    #[config(default = 10)]
+    pub n_actions: usize,
+    /// Subtract each sampled action's log-density inside the logsumexp.
+    #[config(default = true)]
+    pub importance_sample: bool,
+    /// Temperature of the logsumexp.
+    #[config(default = 1.0)]
+    pub temperature: f64,
+    /// Weight of the conservative penalty (`cql_alpha`).
+    #[config(default = 10.0)]
+    pub cql_alpha: f64,
+    /// Tune the penalty's weight α′ so the gap stays at `target_action_gap` (`cql_lagrange`).
+    #[config(default = false)]
+    pub lagrange: bool,
+    #[config(default = -1.0)]
+    pub target_action_gap: f64,
+    /// CORL's orthogonal initialisation of the critics.
+    #[config(default = true)]
+    pub orthogonal_init: bool,
+    /// Total gradient steps (CORL: 1M).
+    #[config(default = 1_000_000)]
+    pub steps: usize,
+    /// Delayed-reward data: an episode's end (time limit too) is terminal.
+    #[config(default = false)]
+    pub delayed_reward: bool,
+    #[config(default = 0)]
+    pub seed: u64,
+}
+
+impl CqlConfig {
+    /// CORL's `configs/offline/cql/maze2d/*.yaml`: the Lagrange version, α 10, gap 5.
+    pub fn for_maze2d() -> Self {
+        Self::new().with_lagrange(true).with_target_action_gap(5.0)
+    }
+
+    pub fn actor_config(&self, state_dim: usize, action_dim: usize) -> TanhGaussianConfig {
+        TanhGaussianConfig::new(state_dim, action_dim)
+            .with_hidden(self.hidden)
+            .with_hidden_layers(self.actor_layers)
+    }
+
+    pub fn critic_config(&self, state_dim: usize, action_dim: usize) -> CriticConfig {
+        CriticConfig::new(state_dim, action_dim)
+            .with_hidden(self.hidden)
+            .with_hidden_layers(self.critic_layers)
+            .with_activation(Activation::Relu)
+            .with_orthogonal_init(self.orthogonal_init)
+    }
+}
+
+/// A learnt scalar (log α, log α′).
+#[derive(Module, Debug)]
+pub struct LogScalar {
+    pub value: Param<Tensor<1>>,
+}
+
+impl LogScalar {
+    pub fn new(value: f64, device: &Device) -> Self {
+        Self {
+            value: Param::from_tensor(Tensor::from_data(
+                TensorData::new(vec![value as f32], [1]),
+                device,
+            )),
+        }
+    }
+
+    pub fn get(&self) -> f64 {
+        self.value.val().into_scalar::<f32>() as f64
+    }
+}
+
+/// What one CQL step measured (CORL's log names where it has them).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct CqlMetrics {
+    pub step: usize,
+    pub policy_loss: f64,
+    pub log_pi: f64,
+    pub alpha: f64,
+    pub alpha_loss: f64,
+    pub qf1_loss: f64,
+    pub qf2_loss: f64,
+    /// Mean Q1 at the data actions.
+    pub average_qf1: f64,
+    pub average_target_q: f64,
+    /// The conservative gap E[logsumexp − Q(s, a_data)] of Q1.
+    pub cql_qf1_diff: f64,
+    pub cql_q1_rand: f64,
+    pub alpha_prime: f64,
+}
+
+/// The values the penalty's logsumexp runs over `[B, M]`: Q at the uniform, π(s) and π(s′)
+/// actions, each less its log-density with importance sampling (uniform on [−1, 1]^A:
+/// ln 0.5^A), or those and Q at the data action without.
+///
+/// Each `q_*`/`log_*` is `[B, n]`, `q_data` `[B]`.
+#[allow(clippy::too_many_arguments)]
+pub fn penalty_candidates(
+    q_random: Tensor<2>,
+    q_current: Tensor<2>,
+    log_pi_current: Tensor<2>,
+    q_next: Tensor<2>,
+    log_pi_next: Tensor<2>,
+    q_data: Tensor<1>,
+    action_dim: usize,
+    importance_sample: bool,
+) -> Tensor<2> {
+    if importance_sample {
+        let random_density = action_dim as f64 * 0.5f64.ln();
+        Tensor::cat(
+            vec![
+                q_random.sub_scalar(random_density),
+                q_next - log_pi_next,
+                q_current - log_pi_current,
+            ],
+            1,
+        )
+    } else {
+        let b = q_data.dims()[0];
+        Tensor::cat(vec![q_random, q_data.reshape([b, 1]), q_next, q_current], 1)
+    }
+}
+
+/// The conservative gap mean_b(T·logsumexp_m(x_bm / T) − Q(s_b, a_b)) `[1]`.
+pub fn conservative_gap(candidates: Tensor<2>, q_data: Tensor<1>, temperature: f64) -> Tensor<1> {
+    let b = q_data.dims()[0];
+    let scaled = candidates.div_scalar(temperature);
+    // The shift is a constant: logsumexp's gradient is the softmax either way.
+    let max = scaled.clone().max_dim(1).detach();
+    let lse = ((scaled - max.clone()).exp().sum_dim(1).log() + max).mul_scalar(temperature);
+    (lse.reshape([b]) - q_data).mean()
+}
+
+/// The networks and optimiser state of one CQL run.
+pub struct CqlTrainer {
+    pub config: CqlConfig,
+    device: Device,
+    pub actor: TanhGaussianActor,
+    pub critic: TwinCritic,
+    /// Q′: Polyak targets, inference-only.
+    pub critic_target: TwinCritic,
+    pub log_alpha: LogScalar,
+    pub log_alpha_prime: LogScalar,
+    pub(crate) actor_optim: ModuleOptimizer,
+    pub(crate) critic_optim: ModuleOptimizer,
+    pub(crate) alpha_optim: ModuleOptimizer,
+    pub(crate) alpha_prime_optim: ModuleOptimizer,
+    pub step: usize,
+    state_dim: usize,
+    action_dim: usize,
+}
+
+/// Separates CQL's noise streams from any other user of the run's seed.
+const CQL_NOISE_STREAM: u64 = 0xc9_1a7e_5eed;
+
+impl CqlTrainer {
+    /// Fresh networks on `device` (a plain device; autodiff is added here), seeded by
+    /// `config.seed`.
+    pub fn new(config: CqlConfig, state_dim: usize, action_dim: usize, device: &Device) -> Self {
+        let _rng = crate::qt::device_rng_lock();
+        device.seed(config.seed);
+        let device = device.clone().autodiff();
+        let actor = config.actor_config(state_dim, action_dim).init(&device);
+        let critic = config.critic_config(state_dim, action_dim).init(&device);
+        let adam = || {
+            AdamConfig::new()
+                .with_epsilon(config.adam_epsilon as f32)
+                .init()
+        };
+        Self {
+            critic_target: critic.valid(),
+            actor,
+            critic,
+            log_alpha: LogScalar::new(0.0, &device),
+            log_alpha_prime: LogScalar::new(1.0, &device),
+            actor_optim: adam(),
+            critic_optim: adam(),
+            alpha_optim: adam(),
+            alpha_prime_optim: adam(),
+            config,
+            device,
+            step: 0,
+            state_dim,
+            action_dim,
+        }
+    }
+
+    pub fn dims(&self) -> (usize, usize) {
+        (self.state_dim, self.action_dim)
+    }
+
+    /// The target entropy H̄ = −|A| (SAC's heuristic, as CORL).
+    pub fn target_entropy(&self) -> f64 {
+        -(self.action_dim as f64)
+    }
+
+    /// One CQL update on `batch`; its noise is drawn from a generator seeded by (seed, step),
+    /// so a resumed run repeats the uninterrupted one.
+    pub fn train_step(&mut self, batch: &TransitionBatch) -> CqlMetrics {
+        let c = self.config.clone();
+        let (b, s, a, n) = (batch.batch, self.state_dim, self.action_dim, c.n_actions);
+        let device = self.device.clone();
+        let plain_device = device.clone().inner();
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            c.seed
+                .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+                .wrapping_add(self.step as u64)
+                ^ CQL_NOISE_STREAM,
+        );
+        let mut normal = |rows: usize, dev: &Device| {
+            let v: Vec<f32> = (0..rows * a).map(|_| rng.sample(StandardNormal)).collect();
+            Tensor::<2>::from_data(TensorData::new(v, [rows, a]), dev)
+        };
+        let policy_noise = normal(b, &device);
+        let target_noise = normal(b, &plain_device);
+        let current_noise = normal(b * n, &plain_device);
+        let next_noise = normal(b * n, &plain_device);
+        let random: Vec<f32> = (0..b * n * a)
+            .map(|_| rng.random_range(-1.0f32..1.0))
+            .collect();
+        let random_actions =
+            Tensor::<2>::from_data(TensorData::new(random, [b * n, a]), &plain_device);
+
+        let t2 = |v: &[f32], w: usize, dev: &Device| {
+            Tensor::<2>::from_data(TensorData::new(v.to_vec(), [b, w]), dev)
+        };
+        let states = t2(&batch.states, s, &device);
+        let actions = t2(&batch.actions, a, &device);
+        let plain_states = t2(&batch.states, s, &plain_device);
+        let plain_next = t2(&batch.next_states, s, &plain_device);
+        let rewards =
+            Tensor::<1>::from_data(TensorData::new(batch.rewards.clone(), [b]), &plain_device);
+        let dones =
+            Tensor::<1>::from_data(TensorData::new(batch.dones.clone(), [b]), &plain_device);
+        let mut metrics = CqlMetrics {
+            step: self.step,
+            ..CqlMetrics::default()
+        };
+
+        // 1. The entropy temperature.
+        let (mean, log_std) = self.actor.distribution(states.clone());
+        let (new_actions, log_pi) = self.actor.sample(mean, log_std, policy_noise);
+        metrics.log_pi = log_pi.clone().detach().mean().into_scalar::<f32>() as f64;
+        let alpha = if c.automatic_entropy_tuning {
+            self.log_alpha.get().exp() * c.alpha_multiplier
+        } else {
+            c.alpha_multiplier
+        };
+        metrics.alpha = alpha;
+        // −mean(log α·(log π + H̄)) with log α a scalar: −log α·mean(log π + H̄).
+        let entropy_gap = metrics.log_pi + self.target_entropy();
+        let alpha_loss = c
+            .automatic_entropy_tuning
+            .then(|| self.log_alpha.value.val().mul_scalar(-entropy_gap));
+
+        // 2. The policy loss, through critics whose parameters take no gradient.
+        let frozen = self.critic.clone().no_grad();
+        let q_new = frozen.min_q(states.clone(), new_actions).reshape([b]);
+        let policy_loss = (log_pi.mul_scalar(alpha) - q_new).mean();
+        metrics.policy_loss = policy_loss.clone().into_scalar::<f32>() as f64;
+
+        // 3. The TD target from the policy's next action and the target critics.
+        let actor = self.actor.valid();
+        let (next_mean, next_log_std) = actor.distribution(plain_next.clone());
+        let (next_actions, next_log_pi) =
+            actor.sample(next_mean.clone(), next_log_std.clone(), target_noise);
+        let mut target_q = self
+            .critic_target
+            .min_q(plain_next.clone(), next_actions)
+            .reshape([b]);
+        if c.backup_entropy {
+            target_q = target_q - next_log_pi.mul_scalar(alpha);
+        }
+        metrics.average_target_q = target_q.clone().mean().into_scalar::<f32>() as f64;
+        let td_target = Tensor::<1>::from_inner(
+            rewards + (dones.neg().add_scalar(1.0) * target_q).mul_scalar(c.discount),
+        );
+
+        // 4. Q at the data action and at the 3n sampled actions of each state, all in one
+        //    pass through each critic (one GEMM per layer).
+        let (cur_mean, cur_log_std) = actor.distribution(plain_states.clone());
+        let (cur_actions, cur_log_pi) =
+            actor.sample_repeated(cur_mean, cur_log_std, current_noise, n);
+        let (nxt_actions, nxt_log_pi) =
+            actor.sample_repeated(next_mean, next_log_std, next_noise, n);
+        let repeated_states = states
+            .clone()
+            .unsqueeze_dim::<3>(1)
+            .repeat_dim(1, 3 * n)
+            .reshape([3 * b * n, s]);
+        // Rows: the data (b), then for each proposal a block of b·n, state-major.
+        let proposal_actions = Tensor::<2>::from_inner(Tensor::cat(
+            vec![random_actions, cur_actions, nxt_actions],
+            0,
+        ));
+        let all_states = Tensor::cat(vec![states, repeated_states], 0);
+        let all_actions = Tensor::cat(vec![actions, blocks_by_state(proposal_actions, b, n)], 0);
+        let (q1, q2) = self.critic.forward(all_states, all_actions);
+        let log_pi_current = Tensor::<2>::from_inner(cur_log_pi.reshape([b, n]));
+        let log_pi_next = Tensor::<2>::from_inner(nxt_log_pi.reshape([b, n]));
+        let td_target_q = td_target.clone();
+        let split = |q: Tensor<2>| {
+            let data = q.clone().narrow(0, 0, b).reshape([b]);
+            let sampled = q.narrow(0, b, 3 * b * n).reshape([b, 3, n]);
+            let part = |i: usize| sampled.clone().narrow(1, i, 1).reshape([b, n]);
+            (data, part(0), part(1), part(2))
+        };
+        let penalty_and_mse = |q: Tensor<2>| {
+            let (data, random, current, next) = split(q);
+            let mse = (data.clone() - td_target_q.clone()).square().mean();
+            let mean_random = random.clone().mean().into_scalar::<f32>() as f64;
+            let candidates = penalty_candidates(
+                random,
+                current,
+                log_pi_current.clone(),
+                next,
+                log_pi_next.clone(),
+                data.clone(),
+                a,
+                c.importance_sample,
+            );
+            let gap = conservative_gap(candidates, data.clone(), c.temperature);
+            (
+                mse,
+                gap,
+                data.mean().into_scalar::<f32>() as f64,
+                mean_random,
+            )
+        };
+        let (mse1, gap1, mean_q1, q1_rand) = penalty_and_mse(q1);
+        let (mse2, gap2, _, _) = penalty_and_mse(q2);
+        metrics.qf1_loss = mse1.clone().into_scalar::<f32>() as f64;
+        metrics.qf2_loss = mse2.clone().into_scalar::<f32>() as f64;
+        metrics.average_qf1 = mean_q1;
+        metrics.cql_q1_rand = q1_rand;
+        let gaps = (
+            gap1.clone().into_scalar::<f32>() as f64,
+            gap2.clone().into_scalar::<f32>() as f64,
+        );
+        metrics.cql_qf1_diff = gaps.0;
+        let (weight, alpha_prime_loss) = if c.lagrange {
+            let alpha_prime = self.log_alpha_prime.get().exp().clamp(0.0, 1e6);
+            // −½ Σ_i α′·cql_alpha·(gap_i − target), differentiated in log α′ only.
+            let log_alpha_prime = self.log_alpha_prime.value.val();
+            let loss = log_alpha_prime.exp().clamp(0.0, 1e6).mul_scalar(
+                -0.5 * c.cql_alpha * (gaps.0 - c.target_action_gap + gaps.1 - c.target_action_gap),
+            );
+            (alpha_prime * c.cql_alpha, Some(loss))
+        } else {
+            (c.cql_alpha, None)
+        };
+        metrics.alpha_prime = if c.lagrange {
+            weight / c.cql_alpha
+        } else {
+            0.0
+        };
+        // The Lagrange target shifts the penalty by a constant: no effect on the gradient.
+        let qf_loss = mse1 + mse2 + (gap1 + gap2).mul_scalar(weight);
+
+        // 5. The updates, in CORL's order.
+        if let Some(loss) = alpha_loss {
+            metrics.alpha_loss = loss.clone().into_scalar::<f32>() as f64;
+            let grads = GradientsParams::from_grads(loss.backward(), &self.log_alpha);
+            self.log_alpha = self
+                .alpha_optim
+                .step(c.policy_lr, self.log_alpha.clone(), grads);
+        }
+        let grads = GradientsParams::from_grads(policy_loss.backward(), &self.actor);
+        self.actor = self
+            .actor_optim
+            .step(c.policy_lr, self.actor.clone(), grads);
+        let grads = GradientsParams::from_grads(qf_loss.backward(), &self.critic);
+        self.critic = self.critic_optim.step(c.qf_lr, self.critic.clone(), grads);
+        if let Some(loss) = alpha_prime_loss {
+            let grads = GradientsParams::from_grads(loss.backward(), &self.log_alpha_prime);
+            self.log_alpha_prime =
+                self.alpha_prime_optim
+                    .step(c.qf_lr, self.log_alpha_prime.clone(), grads);
+        }
+        self.critic_target = soft_update(
+            self.critic_target.clone(),
+            &self.critic.valid(),
+            1.0 - c.tau,
+        );
+        self.step += 1;
+        metrics
+    }
+
+    /// Inference copies of the actor and the critics.
+    pub fn inference_models(&self) -> (TanhGaussianActor, TwinCritic) {
+        (self.actor.valid(), self.critic.valid())
+    }
+}
+
+/// Rows laid out as 3 proposal blocks of `[b·n]` (state-major) reordered to state-major
+/// `[b, 3, n]`, so that each state's 3n rows are contiguous.
+fn blocks_by_state(rows: Tensor<2>, b: usize, n: usize) -> Tensor<2> {
+    let w = rows.dims()[1];
+    rows.reshape([3, b, n, w])
+        .swap_dims(0, 1)
+        .reshape([3 * b * n, w])
+}
