@@ -47,6 +47,28 @@ pub struct EvalResult {
     pub chosen_candidates: Vec<usize>,
 }
 
+impl EvalResult {
+    /// The result of episodes with these returns and lengths.
+    pub fn from_episodes(
+        returns: Vec<f64>,
+        lengths: Vec<usize>,
+        reference: &ReferenceScores,
+        chosen_candidates: Vec<usize>,
+    ) -> Self {
+        let normalized: Vec<f64> = returns.iter().map(|&r| reference.normalize(r)).collect();
+        let (mean_normalized, stderr_normalized) = mean_stderr(&normalized);
+        Self {
+            mean_return: mean_stderr(&returns).0,
+            returns,
+            normalized,
+            mean_normalized,
+            stderr_normalized,
+            episode_lengths: lengths,
+            chosen_candidates,
+        }
+    }
+}
+
 /// Mean and standard error of a sample.
 pub fn mean_stderr(values: &[f64]) -> (f64, f64) {
     let n = values.len() as f64;
@@ -224,17 +246,12 @@ pub fn evaluate(
         on_step(t, &executed);
     }
 
-    let normalized: Vec<f64> = returns.iter().map(|&r| reference.normalize(r)).collect();
-    let (mean_normalized, stderr_normalized) = mean_stderr(&normalized);
-    Ok(EvalResult {
-        mean_return: mean_stderr(&returns).0,
+    Ok(EvalResult::from_episodes(
         returns,
-        normalized,
-        mean_normalized,
-        stderr_normalized,
-        episode_lengths: lengths,
+        lengths,
+        reference,
         chosen_candidates,
-    })
+    ))
 }
 
 /// Runs `config.episodes` episodes of a Markovian `actor` (CQL) in `config.env_id` under the
@@ -290,19 +307,14 @@ pub fn evaluate_actor(
         }
         on_step(t, &observations);
     }
+    // One "candidate": the actor's own action.
     let steps = lengths.iter().sum();
-    let normalized: Vec<f64> = returns.iter().map(|&r| reference.normalize(r)).collect();
-    let (mean_normalized, stderr_normalized) = mean_stderr(&normalized);
-    Ok(EvalResult {
-        mean_return: mean_stderr(&returns).0,
+    Ok(EvalResult::from_episodes(
         returns,
-        normalized,
-        mean_normalized,
-        stderr_normalized,
-        episode_lengths: lengths,
-        // One "candidate": the actor's own action.
-        chosen_candidates: vec![steps],
-    })
+        lengths,
+        reference,
+        vec![steps],
+    ))
 }
 
 fn select(q: &[f32], selection: Selection, rng: &mut impl Rng) -> usize {

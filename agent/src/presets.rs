@@ -2,6 +2,8 @@
 
 use qtbench_datasets::{Manifest, RewardRelabel};
 
+use crate::cql::CqlConfig;
+
 /// The task-specific part of a QT configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TaskHyperparameters {
@@ -96,4 +98,17 @@ fn dense_task_hyperparameters(manifest: &Manifest) -> TaskHyperparameters {
         rtg_targets: vec![300.0, 200.0, 150.0, 100.0, 50.0, 20.0],
         delayed_reward,
     }
+}
+
+/// CQL's configuration for the dataset of `manifest`: CORL's defaults, its maze2d configs'
+/// Lagrange version (α 10, action gap 5) on maze2d, and in delayed-reward data every episode
+/// end as terminal.
+pub fn cql_hyperparameters(manifest: &Manifest) -> CqlConfig {
+    let delayed = dense_task_hyperparameters(manifest).delayed_reward;
+    let config = if manifest.env_id.starts_with("maze2d-") {
+        CqlConfig::for_maze2d()
+    } else {
+        CqlConfig::new()
+    };
+    config.with_delayed_reward(delayed)
 }

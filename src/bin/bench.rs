@@ -3,23 +3,131 @@
 use std::hint::black_box;
 use std::time::Instant;
 
-use anyhow::Result;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use qtbench_agent::{
-    evaluate, EvalConfig, Method, QtConfig, QtTrainer, SamplerConfig, Selection, StateNormalizer,
-    WindowSampler,
+    evaluate, CqlConfig, CqlTrainer, EvalConfig, Method, QtConfig, QtTrainer, SamplerConfig,
+    Selection, StateNormalizer, TransitionSampler, WindowSampler,
 };
 use qtbench_envs::maze2d::{implicit_damped_velocity, ACTUATOR_GEAR, DT, LAYOUT_NAMES, MAX_SPEED};
 use qtbench_envs::{make_maze2d, Env};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// Measure qtbench's throughput on this machine (single thread).
+/// Measure qtbench's throughput on this machine.
+///
+/// With `--anchors PYTHON` each measurement is interleaved with the reference implementation's
+/// (scripts/anchors/: the official QT step, CORL's CQL step, Gymnasium / MuJoCo loops), twice,
+/// and only those same-run ratios are printed; without it the figures are absolute.
 #[derive(Debug, Parser)]
-#[command(version, about)]
+#[command(version, about, long_about)]
 struct Args {
+    /// A Python with the anchors' packages (see scripts/anchors/setup.sh).
+    #[arg(long, global = true, value_name = "PYTHON")]
+    anchors: Option<PathBuf>,
+    /// Where setup.sh put the QT and CORL checkouts.
+    #[arg(long, global = true, default_value = "~/.cache/qtbench-anchors")]
+    anchor_root: String,
     #[command(subcommand)]
     what: What,
+}
+
+/// The reference harnesses of scripts/anchors/, run with the given Python.
+struct Anchors {
+    python: PathBuf,
+    scripts: PathBuf,
+    root: PathBuf,
+}
+
+impl Anchors {
+    fn new(python: Option<PathBuf>, root: &str) -> Result<Option<Self>> {
+        let Some(python) = python else {
+            return Ok(None);
+        };
+        let root = match root.strip_prefix("~/") {
+            Some(rest) => PathBuf::from(std::env::var("HOME")?).join(rest),
+            None => PathBuf::from(root),
+        };
+        let scripts = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/anchors");
+        anyhow::ensure!(
+            scripts.join("qt_step.py").exists(),
+            "no anchor harnesses in {}",
+            scripts.display()
+        );
+        Ok(Some(Self {
+            python,
+            scripts,
+            root,
+        }))
+    }
+
+    /// Runs `script` with `args` and `threads` threads; returns `field` of its JSON line.
+    fn run(&self, script: &str, args: &[String], threads: usize, field: &str) -> Result<f64> {
+        let out = std::process::Command::new(&self.python)
+            .arg(self.scripts.join(script))
+            .args(args)
+            .env("OMP_NUM_THREADS", threads.to_string())
+            .output()
+            .with_context(|| format!("running {} {script}", self.python.display()))?;
+        anyhow::ensure!(
+            out.status.success(),
+            "anchor {script} failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = String::from_utf8_lossy(&out.stdout);
+        let line = text.lines().last().unwrap_or_default();
+        let value: serde_json::Value = serde_json::from_str(line)
+            .with_context(|| format!("anchor {script} printed {line}"))?;
+        value[field]
+            .as_f64()
+            .with_context(|| format!("anchor {script}: no `{field}` in {line}"))
+    }
+
+    /// ms per step of the reference trainer for a `bench train` config.
+    fn train_step(&self, config: &str, threads: usize) -> Result<f64> {
+        let t = threads.to_string();
+        if config == "cql" {
+            let corl = self.root.join("CORL").display().to_string();
+            self.run(
+                "cql_step.py",
+                &["--corl".into(), corl, "--threads".into(), t],
+                threads,
+                "ms_per_step",
+            )
+        } else {
+            let qt = self.root.join("QT").display().to_string();
+            self.run(
+                "qt_step.py",
+                &[
+                    "--qt".into(),
+                    qt,
+                    "--config".into(),
+                    config.into(),
+                    "--threads".into(),
+                    t,
+                ],
+                threads,
+                "ms_per_step",
+            )
+        }
+    }
+
+    /// Steps/s of a Gymnasium env or D4RL's point model (`point-umaze`).
+    fn env_rate(&self, env: &str, steps: usize) -> Result<f64> {
+        self.run(
+            "env_loop.py",
+            &[
+                "--env".into(),
+                env.into(),
+                "--steps".into(),
+                steps.to_string(),
+            ],
+            1,
+            "steps_per_s",
+        )
+    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -41,7 +149,9 @@ enum What {
     },
     /// Milliseconds per full QT training step (EMA-policy forward, critic update, actor update,
     /// target updates) for configs A (d 128, 3 layers, K 20) and B (d 64, 2 layers, K 10),
-    /// batch 64, 1 head, critic width d, on 1 and 2 threads.
+    /// batch 64, 1 head, critic width d, and per full CQL step (`cql`: critics + penalty,
+    /// actor, α, targets; CORL's batch 256 and 3×256 networks, state 17, action 6), on 1 and 2
+    /// threads.
     Train {
         /// Timed steps per measurement (after 3 warm-up steps).
         #[arg(long, default_value_t = 20)]
@@ -49,8 +159,8 @@ enum What {
         /// Thread counts to measure (each in a child process with RAYON_NUM_THREADS set).
         #[arg(long, value_delimiter = ',', default_value = "1,2")]
         threads: Vec<usize>,
-        /// Configs to measure.
-        #[arg(long, value_delimiter = ',', default_value = "a,b")]
+        /// Configs to measure: a, b (QT), cql.
+        #[arg(long, value_delimiter = ',', default_value = "a,b,cql")]
         configs: Vec<String>,
         /// Leave glibc's allocator thresholds at their defaults (the baseline of
         /// `keep_freed_tensor_memory`, which `train` applies).
@@ -84,19 +194,33 @@ enum What {
 }
 
 fn main() -> Result<()> {
-    match Args::parse().what {
+    let args = Args::parse();
+    let anchors = Anchors::new(args.anchors, &args.anchor_root)?;
+    match args.what {
         What::Envs {
             steps,
             repeats,
             only,
-        } => bench_envs(steps, repeats, only.as_deref().unwrap_or("")),
+        } => bench_envs(
+            steps,
+            repeats,
+            only.as_deref().unwrap_or(""),
+            anchors.as_ref(),
+        ),
         What::Train {
             steps,
             threads,
             configs,
             malloc_defaults,
             outside_pool,
-        } => bench_train(steps, &threads, &configs, malloc_defaults, outside_pool),
+        } => bench_train(
+            steps,
+            &threads,
+            &configs,
+            malloc_defaults,
+            outside_pool,
+            anchors.as_ref(),
+        ),
         What::Eval { episodes } => qtbench_agent::on_tensor_threads(|| bench_eval(episodes)),
         What::TrainOne {
             config,
@@ -134,7 +258,10 @@ fn random_actions(n: usize) -> Vec<[f32; 2]> {
         .collect()
 }
 
-fn bench_envs(steps: usize, repeats: usize, only: &str) -> Result<()> {
+/// Measurement rounds beside the anchors: each prints its own same-run ratio.
+const ANCHOR_ROUNDS: usize = 2;
+
+fn bench_envs(steps: usize, repeats: usize, only: &str, anchors: Option<&Anchors>) -> Result<()> {
     let actions = random_actions(4096);
     // Baseline: the same MuJoCo update without physics engine or collisions, a floor for the
     // per-step cost of the arithmetic alone.
@@ -170,37 +297,61 @@ fn bench_envs(steps: usize, repeats: usize, only: &str) -> Result<()> {
         }
         let mut env = make_maze2d(&id)?;
         env.reset(Some(0));
-        let rate = best_rate(steps, repeats, |n| {
-            for t in 0..n {
-                let step = env.step(&actions[t % actions.len()]).expect("valid action");
-                if step.truncated {
-                    env.reset(None);
+        let mut measure = || {
+            best_rate(steps, repeats, |n| {
+                for t in 0..n {
+                    let step = env.step(&actions[t % actions.len()]).expect("valid action");
+                    if step.truncated {
+                        env.reset(None);
+                    }
+                    black_box(&step);
                 }
-                black_box(&step);
+            })
+        };
+        match anchors {
+            None => {
+                let rate = measure();
+                println!(
+                    "{:<26} {:>12.0} {:>10.3}   {:.1}x slower than baseline",
+                    id,
+                    rate,
+                    1e6 / rate,
+                    baseline / rate
+                );
             }
-        });
-        println!(
-            "{:<26} {:>12.0} {:>10.3}   {:.1}x slower than baseline",
-            env.id(),
-            rate,
-            1e6 / rate,
-            baseline / rate
-        );
+            Some(anchors) => {
+                for round in 1..=ANCHOR_ROUNDS {
+                    let rate = measure();
+                    let anchor = anchors.env_rate("point-umaze", 20_000)?;
+                    println!(
+                        "{:<26} {:>12.0} {:>10.3}   round {round}: {:.2}x D4RL's point model stepped from Python in MuJoCo ({anchor:.0}/s, same run)",
+                        id,
+                        rate,
+                        1e6 / rate,
+                        rate / anchor
+                    );
+                }
+            }
+        }
     }
-    bench_locomotion(steps / 4, repeats, only)
+    bench_locomotion(steps / 4, repeats, only, anchors)
 }
 
-/// Gymnasium MuJoCo env steps/s measured on this machine (idle, single thread): the anchors
-/// the locomotion bodies are compared with.
-const GYMNASIUM_ANCHORS: [(&str, f64); 3] = [
-    ("hopper-like-v0", 4_200.0),
-    ("halfcheetah-like-v0", 7_300.0),
-    ("walker2d-like-v0", 4_700.0),
+/// Each body and the Gymnasium MuJoCo environment it re-creates (the anchor).
+const BODIES: [(&str, &str); 3] = [
+    ("hopper-like-v0", "Hopper-v5"),
+    ("halfcheetah-like-v0", "HalfCheetah-v5"),
+    ("walker2d-like-v0", "Walker2d-v5"),
 ];
 
-fn bench_locomotion(steps: usize, repeats: usize, only: &str) -> Result<()> {
+fn bench_locomotion(
+    steps: usize,
+    repeats: usize,
+    only: &str,
+    anchors: Option<&Anchors>,
+) -> Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
-    for (id, anchor) in GYMNASIUM_ANCHORS {
+    for (id, gymnasium) in BODIES {
         if !id.contains(only) {
             continue;
         }
@@ -211,28 +362,49 @@ fn bench_locomotion(steps: usize, repeats: usize, only: &str) -> Result<()> {
             .collect();
         env.reset(Some(0));
         let mut episodes = 0usize;
-        let rate = best_rate(steps, repeats, |n| {
-            for t in 0..n {
-                let step = env.step(&actions[t % actions.len()]).expect("valid action");
-                if step.terminated || step.truncated {
-                    env.reset(None);
-                    episodes += 1;
+        let mut measure = || {
+            best_rate(steps, repeats, |n| {
+                for t in 0..n {
+                    let step = env.step(&actions[t % actions.len()]).expect("valid action");
+                    if step.terminated || step.truncated {
+                        env.reset(None);
+                        episodes += 1;
+                    }
+                    black_box(&step);
                 }
-                black_box(&step);
+            })
+        };
+        let mut rows = Vec::new();
+        match anchors {
+            None => rows.push((measure(), String::new())),
+            Some(anchors) => {
+                for round in 1..=ANCHOR_ROUNDS {
+                    let rate = measure();
+                    let anchor = anchors.env_rate(gymnasium, steps.min(50_000))?;
+                    rows.push((
+                        rate,
+                        format!(
+                            "round {round}: {:.2}x Gymnasium {gymnasium} ({anchor:.0}/s, same run); ",
+                            rate / anchor
+                        ),
+                    ));
+                }
             }
-        });
+        }
         let physics = env.task().physics;
-        println!(
-            "{:<26} {:>12.0} {:>10.3}   {:.2}x Gymnasium MuJoCo ({anchor:.0}/s); {} rapier step(s) x {} substeps x {} PGS passes per env step, mean episode {:.0} steps",
-            id,
-            rate,
-            1e6 / rate,
-            rate / anchor,
-            physics.steps_per_control,
-            physics.solver_iterations,
-            physics.pgs_iterations,
-            (steps * repeats.max(1)) as f64 / episodes.max(1) as f64,
-        );
+        let measured = rows.len();
+        for (rate, ratio) in rows {
+            println!(
+                "{:<26} {:>12.0} {:>10.3}   {ratio}{} rapier step(s) x {} substeps x {} PGS passes per env step, mean episode {:.0} steps",
+                id,
+                rate,
+                1e6 / rate,
+                physics.steps_per_control,
+                physics.solver_iterations,
+                physics.pgs_iterations,
+                (steps * repeats.max(1) * measured) as f64 / episodes.max(1) as f64,
+            );
+        }
     }
     Ok(())
 }
@@ -242,7 +414,7 @@ fn bench_config(name: &str) -> Result<QtConfig> {
     let (hidden, layers, context) = match name {
         "a" => (128, 3, 20),
         "b" => (64, 2, 10),
-        other => anyhow::bail!("unknown config `{other}`; known: a, b"),
+        other => anyhow::bail!("unknown config `{other}`; known: a, b, cql"),
     };
     Ok(QtConfig::cpu_small(Method::Qt)
         .with_hidden(hidden)
@@ -284,7 +456,77 @@ fn step_flops(c: &QtConfig, state_dim: usize, action_dim: usize) -> (f64, f64) {
     )
 }
 
+/// FLOPs of one full CQL step, matmuls only (2·m·n·k each): the critics see the data action
+/// and 3n sampled actions per state in one pass (forward + backward, 3 passes' worth), the
+/// target critics the next state, the frozen critics the policy's action (forward + input
+/// gradient, 2 passes' worth); the actor runs forward + backward on s and two inference
+/// forwards (s and s′).
+fn cql_step_flops(c: &CqlConfig, state_dim: usize, action_dim: usize) -> f64 {
+    let (b, h, n) = (c.batch_size as f64, c.hidden as f64, c.n_actions as f64);
+    let (s, a) = (state_dim as f64, action_dim as f64);
+    let critic_row = 2.0 * ((s + a) * h + (c.critic_layers as f64 - 1.0) * h * h + h);
+    let actor_row = 2.0 * (s * h + (c.actor_layers as f64 - 1.0) * h * h + h * 2.0 * a);
+    let critics = 2.0 * critic_row * (3.0 * b * (1.0 + 3.0 * n) + b + 2.0 * b);
+    critics + actor_row * (3.0 * b + 2.0 * b)
+}
+
+/// GFLOP/s of burn's matmul on this thread count, best of 5: the [31·256, 256] × [256, 256]
+/// product that dominates a CQL step, as the machine's practical GEMM peak for its shapes.
+fn gemm_peak() -> f64 {
+    let device = burn::tensor::Device::flex();
+    let (m, k, n) = (31 * 256, 256, 256);
+    let x = burn::tensor::Tensor::<2>::ones([m, k], &device);
+    let w = burn::tensor::Tensor::<2>::ones([k, n], &device);
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let start = Instant::now();
+        for _ in 0..10 {
+            black_box(x.clone().matmul(w.clone()).into_data());
+        }
+        best = best.min(start.elapsed().as_secs_f64() / 10.0);
+    }
+    2.0 * (m * k * n) as f64 / best / 1e9
+}
+
+fn train_one_cql(steps: usize) -> Result<()> {
+    let (s, a) = (17, 6);
+    let config = CqlConfig::new();
+    let mut data = qtbench_datasets::Transitions::new(s, a);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    for t in 0..10_000 {
+        data.observations
+            .extend((0..s).map(|_| rng.random_range(-1.0f32..1.0)));
+        data.next_observations
+            .extend((0..s).map(|_| rng.random_range(-1.0f32..1.0)));
+        data.actions
+            .extend((0..a).map(|_| rng.random_range(-1.0f32..1.0)));
+        data.rewards.push(rng.random_range(0.0..1.0));
+        data.terminals.push(t % 1000 == 999);
+        data.timeouts.push(false);
+        data.goal_switches.push(false);
+    }
+    let sampler = TransitionSampler::new(&data, false);
+    let batches: Vec<_> = (0..steps + 3)
+        .map(|_| sampler.sample(&mut rng, config.batch_size))
+        .collect();
+    let mut trainer = CqlTrainer::new(config.clone(), s, a, &burn::tensor::Device::flex());
+    for b in &batches[..3] {
+        trainer.train_step(b);
+    }
+    let start = Instant::now();
+    for b in &batches[3..] {
+        black_box(trainer.train_step(b));
+    }
+    let ms = start.elapsed().as_secs_f64() * 1e3 / steps as f64;
+    let flops = cql_step_flops(&config, s, a);
+    println!("{ms} {flops} {flops} {}", gemm_peak());
+    Ok(())
+}
+
 fn train_one(name: &str, steps: usize) -> Result<()> {
+    if name == "cql" {
+        return train_one_cql(steps);
+    }
     let config = bench_config(name)?;
     let mut data = qtbench_datasets::Transitions::new(4, 2);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
@@ -328,18 +570,9 @@ fn train_one(name: &str, steps: usize) -> Result<()> {
     }
     let ms = start.elapsed().as_secs_f64() * 1e3 / steps as f64;
     let (model, executed) = step_flops(&config, 4, 2);
-    println!("{ms} {model} {executed}");
+    println!("{ms} {model} {executed} {}", gemm_peak());
     Ok(())
 }
-
-/// The official PyTorch implementation's ms/step on this machine (issue anchors, idle
-/// machine): (config, threads, ms).
-const PYTORCH_ANCHORS: [(&str, usize, f64); 4] = [
-    ("a", 1, 574.0),
-    ("a", 2, 327.0),
-    ("b", 1, 107.0),
-    ("b", 2, 66.0),
-];
 
 fn bench_train(
     steps: usize,
@@ -347,54 +580,71 @@ fn bench_train(
     configs: &[String],
     malloc_defaults: bool,
     outside_pool: bool,
+    anchors: Option<&Anchors>,
 ) -> Result<()> {
     let exe = std::env::current_exe()?;
+    let rounds = if anchors.is_some() { ANCHOR_ROUNDS } else { 1 };
     println!("GFLOP/step: the model's count (every token through every block, as the official code computes it) / what this implementation executes; GFLOP/s: executed FLOPs per second");
+    println!("GEMM peak: burn's [7936, 256] x [256, 256] matmul on the same threads, best of 5");
     println!(
-        "{:<8} {:>7} {:>10} {:>9} {:>15} {:>9}   vs PyTorch",
-        "config", "threads", "ms/step", "steps/s", "GFLOP/step", "GFLOP/s"
+        "{:<8} {:>7} {:>10} {:>9} {:>15} {:>9} {:>10}   same-run anchor",
+        "config", "threads", "ms/step", "steps/s", "GFLOP/step", "GFLOP/s", "% of GEMM"
     );
     for name in configs {
         for &n in threads {
-            let mut args = vec!["train-one", "--config", name];
-            let steps = steps.to_string();
-            args.extend(["--steps", &steps]);
-            if malloc_defaults {
-                args.push("--malloc-defaults");
+            for round in 1..=rounds {
+                let mut args = vec!["train-one", "--config", name];
+                let steps = steps.to_string();
+                args.extend(["--steps", &steps]);
+                if malloc_defaults {
+                    args.push("--malloc-defaults");
+                }
+                if outside_pool {
+                    args.push("--outside-pool");
+                }
+                let out = std::process::Command::new(&exe)
+                    .args(args)
+                    .env("RAYON_NUM_THREADS", n.to_string())
+                    .output()?;
+                if !out.status.success() {
+                    anyhow::bail!("{}", String::from_utf8_lossy(&out.stderr));
+                }
+                let text = String::from_utf8_lossy(&out.stdout);
+                let mut it = text.split_whitespace().map(|v| v.parse::<f64>());
+                let (ms, model, executed, peak) = (
+                    it.next().unwrap()?,
+                    it.next().unwrap()?,
+                    it.next().unwrap()?,
+                    it.next().unwrap()?,
+                );
+                // The reference step right after ours, on the same threads.
+                let anchor = match anchors {
+                    Some(anchors) => {
+                        let theirs = anchors.train_step(name, n)?;
+                        let what = if name == "cql" {
+                            "CORL CQL"
+                        } else {
+                            "official QT"
+                        };
+                        format!(
+                            "round {round}: {:.2}x {what} in PyTorch ({theirs:.0} ms/step, same run)",
+                            theirs / ms
+                        )
+                    }
+                    None => String::new(),
+                };
+                let rate = executed / 1e9 / (ms / 1e3);
+                println!(
+                    "{:<8} {:>7} {:>10.1} {:>9.2} {:>15} {:>9.1} {:>9.0}%   {anchor}",
+                    name,
+                    n,
+                    ms,
+                    1e3 / ms,
+                    format!("{:.2} / {:.2}", model / 1e9, executed / 1e9),
+                    rate,
+                    100.0 * rate / peak
+                );
             }
-            if outside_pool {
-                args.push("--outside-pool");
-            }
-            let out = std::process::Command::new(&exe)
-                .args(args)
-                .env("RAYON_NUM_THREADS", n.to_string())
-                .output()?;
-            if !out.status.success() {
-                anyhow::bail!("{}", String::from_utf8_lossy(&out.stderr));
-            }
-            let text = String::from_utf8_lossy(&out.stdout);
-            let mut it = text.split_whitespace().map(|v| v.parse::<f64>());
-            let (ms, model, executed) = (
-                it.next().unwrap()?,
-                it.next().unwrap()?,
-                it.next().unwrap()?,
-            );
-            let anchor = PYTORCH_ANCHORS
-                .iter()
-                .find(|(c, t, _)| c == name && *t == n)
-                .map(|&(_, _, anchor)| {
-                    format!("{:.2}x PyTorch speed ({anchor:.0} ms/step)", anchor / ms)
-                })
-                .unwrap_or_default();
-            println!(
-                "{:<8} {:>7} {:>10.1} {:>9.2} {:>15} {:>9.1}   {anchor}",
-                name,
-                n,
-                ms,
-                1e3 / ms,
-                format!("{:.2} / {:.2}", model / 1e9, executed / 1e9),
-                executed / 1e9 / (ms / 1e3)
-            );
         }
     }
     Ok(())

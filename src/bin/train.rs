@@ -1,4 +1,6 @@
-//! `train`: train QT, DT or BC on a dataset and evaluate it in the dataset's environment.
+//! `train`: train QT, DT, BC, CQL or QDT on a dataset and evaluate it in the dataset's
+//! environment. Every method runs through the same loop ([`drive`]): the same evaluation
+//! protocol and seeds, JSON-lines log, checkpoints, resume and `result.json`.
 
 use std::fs::{self, OpenOptions};
 use std::io::Write;
@@ -10,14 +12,55 @@ use burn::tensor::Device;
 use clap::{Parser, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use qtbench_agent::checkpoint;
-use qtbench_agent::presets::task_hyperparameters;
+use qtbench_agent::presets::{cql_hyperparameters, task_hyperparameters};
+use qtbench_agent::qdt::{relabel_returns, state_values};
 use qtbench_agent::targets::TargetKind;
 use qtbench_agent::{
-    evaluate, CriticProbe, EvalConfig, EvalResult, Method, QtConfig, QtTrainer, Selection,
-    WindowSampler,
+    evaluate, evaluate_actor, CqlConfig, CqlTrainer, CriticProbe, EvalConfig, EvalResult, Method,
+    QtConfig, QtTrainer, Selection, TransitionSampler, WindowSampler,
 };
-use qtbench_datasets::format::write_atomic;
-use serde::{Deserialize, Serialize};
+use qtbench_datasets::format::{sha256_hex, write_atomic};
+use qtbench_datasets::{Dataset, Manifest};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+
+/// The algorithm a run trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Algorithm {
+    /// Q-value regularised transformer.
+    Qt,
+    /// Decision Transformer.
+    Dt,
+    /// Behaviour cloning (the transformer without return tokens).
+    Bc,
+    /// Conservative Q-learning (CORL's).
+    Cql,
+    /// Q-learning Decision Transformer: CQL, relabelled returns-to-go, then DT.
+    Qdt,
+}
+
+impl Algorithm {
+    fn name(self) -> &'static str {
+        match self {
+            Algorithm::Qt => "qt",
+            Algorithm::Dt => "dt",
+            Algorithm::Bc => "bc",
+            Algorithm::Cql => "cql",
+            Algorithm::Qdt => "qdt",
+        }
+    }
+
+    /// The transformer method that trains the policy (QDT's is DT).
+    fn transformer(self) -> Option<Method> {
+        match self {
+            Algorithm::Qt => Some(Method::Qt),
+            Algorithm::Dt | Algorithm::Qdt => Some(Method::Dt),
+            Algorithm::Bc => Some(Method::Bc),
+            Algorithm::Cql => None,
+        }
+    }
+}
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum Preset {
@@ -44,18 +87,30 @@ struct Args {
     /// Dataset directory written by `collect` (e.g. data/maze2d-umaze-v1).
     #[arg(long)]
     dataset: PathBuf,
-    /// qt, dt or bc. DT and BC train as the Decision Transformer paper does: AdamW lr 1e-4,
-    /// weight decay 1e-4, grad-norm clip 0.25, linear warm-up over 10k steps (a tenth of the
-    /// run below 100k steps), then a constant rate. QT: the official code's Adam (coupled L2
-    /// 1e-4) at 3e-4 on the official cosine (T_max 500k steps, stepped every 1000), grad-norm
-    /// clip from the paper's Table 9.
-    #[arg(long, default_value = "qt")]
-    method: Method,
+    /// qt, dt, bc, cql or qdt. DT and BC (and QDT's DT) train as the Decision Transformer
+    /// paper does: AdamW lr 1e-4, weight decay 1e-4, grad-norm clip 0.25, linear warm-up over
+    /// 10k steps (a tenth of the run below 100k steps), then a constant rate. QT: the official
+    /// code's Adam (coupled L2 1e-4) at 3e-4 on the official cosine (T_max 500k steps, stepped
+    /// every 1000), grad-norm clip from the paper's Table 9. CQL: CORL's `cql.py` defaults
+    /// (policy lr 3e-5, Q lr 3e-4, τ 5e-3, 10 sampled actions, α 10; maze2d its Lagrange
+    /// version with action gap 5, as CORL's maze2d configs). QDT: a CQL run (cached, see
+    /// --cache-dir), returns-to-go relabelled with its value, then DT.
+    #[arg(long, value_enum, default_value = "qt")]
+    method: Algorithm,
+    /// Network sizes; CQL small: 3×64 actor and critics, batch 64 (as QT's small critics);
+    /// CQL paper: CORL's 3×256, batch 256.
     #[arg(long, value_enum, default_value = "small")]
     preset: Preset,
-    /// Gradient steps [default: 50000 with --preset paper, 5000 with small].
+    /// Gradient steps [default: 50000 with --preset paper (CQL: CORL's 1M), 5000 with small].
     #[arg(long)]
     steps: Option<usize>,
+    /// QDT: gradient steps of its CQL stage [default: as --steps].
+    #[arg(long)]
+    cql_steps: Option<usize>,
+    /// Where CQL runs live, keyed by dataset sha256, configuration and evaluation settings,
+    /// so `--method cql` and every `--method qdt` of the same (dataset, seed) share one.
+    #[arg(long, default_value = "results/cache")]
+    cache_dir: PathBuf,
     /// η of the Q term [default: the paper's Table 9 per-task value; 0.01 for delayed-reward
     /// data, the paper's sparse-reward setting (Table 10)].
     #[arg(long)]
@@ -115,7 +170,8 @@ struct Args {
 struct RunSummary {
     dataset: String,
     env_id: String,
-    method: Option<Method>,
+    /// qt, dt, bc, cql or qdt.
+    method: Option<String>,
     seed: u64,
     steps: usize,
     evaluations: Vec<(usize, EvalResult)>,
@@ -127,10 +183,14 @@ struct RunSummary {
     train_seconds: f64,
 }
 
-fn config_from(args: &Args, manifest: &qtbench_datasets::Manifest) -> Result<QtConfig> {
+fn config_from(args: &Args, manifest: &Manifest) -> Result<QtConfig> {
+    let method = args
+        .method
+        .transformer()
+        .expect("a transformer method trains a transformer");
     let mut config = match args.preset {
-        Preset::Paper => QtConfig::for_method(args.method),
-        Preset::Small => QtConfig::cpu_small(args.method).with_steps(5_000),
+        Preset::Paper => QtConfig::for_method(method),
+        Preset::Small => QtConfig::cpu_small(method).with_steps(5_000),
     };
     let task = task_hyperparameters(manifest);
     config = config
@@ -200,9 +260,48 @@ fn config_from(args: &Args, manifest: &qtbench_datasets::Manifest) -> Result<QtC
     Ok(config.normalized())
 }
 
+/// CQL's configuration: CORL's defaults for the dataset (maze2d: the Lagrange version), the
+/// preset's sizes, then the flags that apply to it. QT-only flags are refused.
+fn cql_config_from(args: &Args, manifest: &Manifest, steps: Option<usize>) -> Result<CqlConfig> {
+    let qt_only = [
+        ("--eta", args.eta.is_some()),
+        ("--grad-norm", args.grad_norm.is_some()),
+        ("--context", args.context.is_some()),
+        ("--micro-batches", args.micro_batches.is_some()),
+        ("--state-loss-weight", args.state_loss_weight != 0.0),
+        ("--no-train-q", args.no_train_q),
+        ("--no-infer-q", args.no_infer_q),
+        ("--softmax", args.softmax),
+    ];
+    if args.method == Algorithm::Cql {
+        if let Some((flag, _)) = qt_only.iter().find(|(_, given)| *given) {
+            bail!("{flag} is a transformer setting; --method cql does not use it");
+        }
+    }
+    let mut config = cql_hyperparameters(manifest).with_seed(args.seed);
+    config = match args.preset {
+        Preset::Paper => config,
+        Preset::Small => config.with_hidden(64).with_batch_size(64).with_steps(5_000),
+    };
+    if let Some(v) = steps {
+        config = config.with_steps(v);
+    }
+    if let Some(v) = args.batch_size {
+        config = config.with_batch_size(v);
+    }
+    // QDT's --set overrides its DT; the CQL stage keeps the dataset's CQL settings.
+    if args.method == Algorithm::Cql {
+        config = apply_overrides(config, &args.overrides)?;
+    }
+    if config.steps == 0 || config.batch_size == 0 || config.n_actions == 0 {
+        bail!("--steps, --batch-size and n_actions must be positive");
+    }
+    Ok(config)
+}
+
 /// `FIELD=VALUE` overrides on the configuration's JSON form, so every field (present and
 /// future) can be set without a flag of its own; unknown fields and ill-typed values are errors.
-fn apply_overrides(config: QtConfig, overrides: &[String]) -> Result<QtConfig> {
+fn apply_overrides<C: Serialize + DeserializeOwned>(config: C, overrides: &[String]) -> Result<C> {
     if overrides.is_empty() {
         return Ok(config);
     }
@@ -276,82 +375,321 @@ fn emit(
 const CRITIC_PROBE_WINDOWS: usize = 256;
 const CRITIC_PROBE_SEED: u64 = 0x5EED_C817;
 
-fn main() -> Result<()> {
-    let args = Args::parse();
-    qtbench_agent::keep_freed_tensor_memory();
-    qtbench_agent::on_tensor_threads(|| run(args))
+/// Policy actions per state in QDT's value estimate V(s) (Yamagata et al.: 10).
+const QDT_VALUE_SAMPLES: usize = 10;
+
+/// What one training step reports: its log record, the progress bar's message and the
+/// recording's scalars.
+struct StepReport {
+    metrics: serde_json::Value,
+    message: String,
+    scalars: Vec<(&'static str, f64)>,
 }
 
-fn run(args: Args) -> Result<()> {
-    let dataset = qtbench_datasets::load(&args.dataset)
-        .with_context(|| format!("loading dataset {}", args.dataset.display()))?;
-    let manifest = dataset.manifest.clone();
-    let config = config_from(&args, &manifest)?;
-    let out = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from("results/train").join(format!(
-            "{}-{}-s{}",
-            manifest.dataset,
-            format!("{:?}", config.method).to_lowercase(),
-            config.seed
-        ))
-    });
-    fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let device = Device::flex();
-    let (s, a) = (manifest.observation_dim, manifest.action_dim);
-    let ckpt_dir = out.join("checkpoint");
-    let log_path = out.join("log.jsonl");
+/// A diagnostic line after an evaluation (the critic probe).
+struct Diagnostic {
+    line: String,
+    record: serde_json::Value,
+    scalars: Vec<(&'static str, f64)>,
+}
 
-    let (mut trainer, mut summary) = if ckpt_dir.exists() && !args.restart {
-        let (trainer, summary): (QtTrainer, RunSummary) =
-            checkpoint::load(&config, s, a, &device, &ckpt_dir).with_context(|| {
-                format!(
-                    "resuming {} (pass --restart to start over, or choose another --out)",
-                    out.display()
-                )
-            })?;
-        eprintln!("resuming {} at step {}", out.display(), trainer.step);
-        truncate_log(&log_path, trainer.step)?;
-        (trainer, summary)
-    } else {
-        if log_path.exists() {
-            fs::remove_file(&log_path)?;
-        }
-        let summary = RunSummary {
-            dataset: manifest.dataset.clone(),
-            env_id: manifest.env_id.clone(),
-            method: Some(config.method),
-            seed: config.seed,
-            steps: config.steps,
-            ..RunSummary::default()
-        };
-        (QtTrainer::new(config.clone(), s, a, &device), summary)
-    };
-    let mut sampler = WindowSampler::new(&dataset, config.sampler_config(), config.seed);
-    let eval_config = EvalConfig {
+/// One method's trainer, data and evaluation behind the loop every method shares.
+trait Learner {
+    /// Gradient steps done.
+    fn step(&self) -> usize;
+    /// One gradient step on the batch drawn for this step from the run's seed (so a resumed
+    /// run draws the batches the interrupted one would have).
+    fn train_step(&mut self) -> StepReport;
+    /// The evaluation protocol every method shares; `on_step` sees every environment step's
+    /// observations.
+    fn evaluate(&self, on_step: &mut dyn FnMut(usize, &[Vec<f32>])) -> Result<EvalResult>;
+    /// Diagnostics after an evaluation, if the method has any.
+    fn diagnose(&self) -> Option<Diagnostic>;
+    fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()>;
+}
+
+/// The evaluation protocol: episodes, reset seeds and horizon are the same for every method
+/// of a (dataset, seed); the transformer fields only matter to the transformers.
+fn eval_config(
+    manifest: &Manifest,
+    episodes: usize,
+    seed: u64,
+    qt: Option<&QtConfig>,
+) -> EvalConfig {
+    EvalConfig {
         env_id: manifest.env_id.clone(),
-        episodes: args.eval_episodes,
-        seed: 1_000 + config.seed * 100,
-        context: config.context,
-        max_timestep: config.max_timestep,
-        rtg_targets: config.rtg_targets.clone(),
-        rtg_scale: config.rtg_scale,
-        selection: config.selection,
-        delayed_reward: config.delayed_reward,
-    };
-    let probe = CriticProbe::new(
-        &sampler,
-        config.discount,
-        CRITIC_PROBE_WINDOWS,
-        CRITIC_PROBE_SEED,
-    );
-    let eval_every = args.eval_every.unwrap_or((config.steps / 5).max(1));
+        episodes,
+        seed: 1_000 + seed * 100,
+        context: qt.map_or(1, |c| c.context),
+        max_timestep: qt.map_or(1, |c| c.max_timestep),
+        rtg_targets: qt.map_or_else(Vec::new, |c| c.rtg_targets.clone()),
+        rtg_scale: qt.map_or(1.0, |c| c.rtg_scale),
+        selection: qt.map_or(Selection::Argmax, |c| c.selection),
+        delayed_reward: qt.is_some_and(|c| c.delayed_reward),
+    }
+}
+
+/// QT, DT, BC and QDT's DT.
+struct TransformerLearner {
+    trainer: QtTrainer,
+    sampler: WindowSampler,
+    probe: CriticProbe,
+    eval: EvalConfig,
+    manifest: Manifest,
+    device: Device,
+}
+
+impl TransformerLearner {
+    fn open(
+        config: &QtConfig,
+        dataset: &Dataset,
+        relabelled: Option<Vec<f32>>,
+        episodes: usize,
+        ckpt_dir: &Path,
+        restart: bool,
+    ) -> Result<(Self, Option<RunSummary>)> {
+        let manifest = dataset.manifest.clone();
+        let device = Device::flex();
+        let (s, a) = (manifest.observation_dim, manifest.action_dim);
+        let (trainer, summary) = if ckpt_dir.exists() && !restart {
+            let (trainer, summary) = checkpoint::load(config, s, a, &device, ckpt_dir)?;
+            (trainer, Some(summary))
+        } else {
+            (QtTrainer::new(config.clone(), s, a, &device), None)
+        };
+        let mut sampler = WindowSampler::new(dataset, config.sampler_config(), config.seed);
+        if let Some(rtg) = relabelled {
+            sampler = sampler.with_relabelled_returns(rtg);
+        }
+        let probe = CriticProbe::new(
+            &sampler,
+            config.discount,
+            CRITIC_PROBE_WINDOWS,
+            CRITIC_PROBE_SEED,
+        );
+        let eval = eval_config(&manifest, episodes, config.seed, Some(config));
+        Ok((
+            Self {
+                trainer,
+                sampler,
+                probe,
+                eval,
+                manifest,
+                device,
+            },
+            summary,
+        ))
+    }
+}
+
+impl Learner for TransformerLearner {
+    fn step(&self) -> usize {
+        self.trainer.step
+    }
+
+    fn train_step(&mut self) -> StepReport {
+        let config = &self.trainer.config;
+        self.sampler.reseed(
+            config
+                .seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add(self.trainer.step as u64),
+        );
+        let batch = self.sampler.sample(config.batch_size);
+        let m = self.trainer.train_step(&batch);
+        let mut scalars = vec![
+            ("train/bc_loss", m.bc_loss),
+            ("train/critic_loss", m.critic_loss),
+            ("train/mean_q", m.mean_q),
+        ];
+        if self.trainer.config.state_loss_weight > 0.0 {
+            scalars.push(("train/state_loss", m.state_loss));
+        }
+        StepReport {
+            metrics: serde_json::to_value(m).expect("serialisable"),
+            message: format!(
+                "bc {:.4} critic {:.3} Q {:.2}",
+                m.bc_loss, m.critic_loss, m.mean_q
+            ),
+            scalars,
+        }
+    }
+
+    fn evaluate(&self, on_step: &mut dyn FnMut(usize, &[Vec<f32>])) -> Result<EvalResult> {
+        let (policy, critic) = self.trainer.inference_models();
+        let critic = critic.filter(|_| self.trainer.config.infer_with_q);
+        Ok(evaluate(
+            &policy,
+            critic.as_ref(),
+            self.sampler.normalizer(),
+            &self.manifest.reference_scores,
+            &self.eval,
+            &self.device,
+            on_step,
+        )?)
+    }
+
+    fn diagnose(&self) -> Option<Diagnostic> {
+        let (policy, critic) = self.trainer.inference_models();
+        let report = self.probe.report(&policy, critic.as_ref(), &self.device);
+        let line = if critic.is_none() {
+            format!("action RMS gap to the data {:.3}", report.action_rms_gap)
+        } else {
+            format!(
+                "Q at data {:.1} (MC return {:.1}, over-estimate on terminal-ended {:.1}, corr {:.2}), at policy {:.1}, at zero {:.1}; action RMS gap {:.3}",
+                report.q_data,
+                report.mc_return,
+                report.overestimate_terminal,
+                report.q_mc_correlation,
+                report.q_policy,
+                report.q_zero,
+                report.action_rms_gap
+            )
+        };
+        let scalars = [
+            ("critic/q_data", report.q_data),
+            ("critic/q_policy", report.q_policy),
+            ("critic/mc_return", report.mc_return),
+            ("critic/action_rms_gap", report.action_rms_gap),
+        ]
+        .into_iter()
+        .filter(|(_, value)| value.is_finite())
+        .collect();
+        Some(Diagnostic {
+            line,
+            record: serde_json::to_value(report).expect("serialisable"),
+            scalars,
+        })
+    }
+
+    fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()> {
+        Ok(checkpoint::save(&self.trainer, summary, dir)?)
+    }
+}
+
+/// CQL on single transitions.
+struct CqlLearner {
+    trainer: CqlTrainer,
+    sampler: TransitionSampler,
+    eval: EvalConfig,
+    manifest: Manifest,
+    device: Device,
+}
+
+impl CqlLearner {
+    fn open(
+        config: &CqlConfig,
+        dataset: &Dataset,
+        episodes: usize,
+        ckpt_dir: &Path,
+        restart: bool,
+    ) -> Result<(Self, Option<RunSummary>)> {
+        let manifest = dataset.manifest.clone();
+        let device = Device::flex();
+        let (s, a) = (manifest.observation_dim, manifest.action_dim);
+        let (trainer, summary) = if ckpt_dir.exists() && !restart {
+            let (trainer, summary) = checkpoint::load_cql(config, s, a, &device, ckpt_dir)?;
+            (trainer, Some(summary))
+        } else {
+            (CqlTrainer::new(config.clone(), s, a, &device), None)
+        };
+        Ok((
+            Self {
+                trainer,
+                sampler: TransitionSampler::new(&dataset.transitions, config.delayed_reward),
+                eval: eval_config(&manifest, episodes, config.seed, None),
+                manifest,
+                device,
+            },
+            summary,
+        ))
+    }
+}
+
+impl Learner for CqlLearner {
+    fn step(&self) -> usize {
+        self.trainer.step
+    }
+
+    fn train_step(&mut self) -> StepReport {
+        let config = &self.trainer.config;
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            config
+                .seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add(self.trainer.step as u64),
+        );
+        let batch = self.sampler.sample(&mut rng, config.batch_size);
+        let m = self.trainer.train_step(&batch);
+        StepReport {
+            metrics: serde_json::to_value(m).expect("serialisable"),
+            message: format!(
+                "Q {:.2} gap {:.2} α {:.3} α′ {:.2}",
+                m.average_qf1, m.cql_qf1_diff, m.alpha, m.alpha_prime
+            ),
+            scalars: vec![
+                ("train/critic_loss", m.qf1_loss),
+                ("train/mean_q", m.average_qf1),
+                ("train/cql_gap", m.cql_qf1_diff),
+                ("train/alpha", m.alpha),
+                ("train/policy_loss", m.policy_loss),
+            ],
+        }
+    }
+
+    fn evaluate(&self, on_step: &mut dyn FnMut(usize, &[Vec<f32>])) -> Result<EvalResult> {
+        let (actor, _) = self.trainer.inference_models();
+        Ok(evaluate_actor(
+            &actor,
+            self.sampler.normalizer(),
+            &self.manifest.reference_scores,
+            &self.eval,
+            &self.device,
+            on_step,
+        )?)
+    }
+
+    fn diagnose(&self) -> Option<Diagnostic> {
+        None
+    }
+
+    fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()> {
+        Ok(checkpoint::save_cql(&self.trainer, summary, dir)?)
+    }
+}
+
+/// Where and how long one run trains.
+struct RunPlan<'a> {
+    out: &'a Path,
+    label: String,
+    steps: usize,
+    eval_every: usize,
+    /// The run's full configuration, written into `result.json`.
+    config: serde_json::Value,
+    /// Extra `result.json` fields (QDT: its CQL stage).
+    extra: serde_json::Value,
+    record: Option<&'a Path>,
+    /// Candidate RTGs, to name them in the evaluation line (none for CQL).
+    rtg_targets: Vec<f32>,
+}
+
+/// The loop every method shares: train, log every 10 steps, evaluate and checkpoint every
+/// `eval_every` steps and at the end, then write `result.json` atomically.
+fn drive(
+    learner: &mut dyn Learner,
+    summary: RunSummary,
+    plan: &RunPlan,
+    manifest: &Manifest,
+) -> Result<RunSummary> {
+    let mut summary = summary;
+    let log_path = plan.out.join("log.jsonl");
     let mut log = OpenOptions::new()
         .create(true)
         .append(true)
         .open(&log_path)
         .with_context(|| format!("opening {}", log_path.display()))?;
     #[cfg(feature = "rerun")]
-    let rec = match &args.record {
+    let rec = match plan.record {
         Some(path) => {
             let rec = rerun::RecordingStreamBuilder::new("qtbench-train").save(path)?;
             if manifest.env_id.starts_with("maze2d-") {
@@ -363,76 +701,51 @@ fn run(args: Args) -> Result<()> {
         None => None,
     };
     #[cfg(not(feature = "rerun"))]
-    if args.record.is_some() {
+    if plan.record.is_some() {
         bail!("this build has no rerun support; rebuild with the default `rerun` feature");
     }
 
-    let bar = ProgressBar::new(config.steps as u64).with_style(
+    let bar = ProgressBar::new(plan.steps as u64).with_style(
         ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {per_sec} eta {eta} {msg}")
             .expect("valid template")
             .progress_chars("=> "),
     );
-    bar.set_prefix(format!("{:?} {}", config.method, manifest.dataset));
-    bar.set_position(trainer.step as u64);
+    bar.set_prefix(plan.label.clone());
+    bar.set_position(learner.step() as u64);
     let mut mark = Instant::now();
-    while trainer.step < config.steps {
-        // Batches are drawn per step from a generator seeded by (seed, step): resuming
-        // repeats exactly the batches the interrupted run would have drawn.
-        sampler.reseed(
-            config
-                .seed
-                .wrapping_mul(1_000_003)
-                .wrapping_add(trainer.step as u64),
-        );
-        let batch = sampler.sample(config.batch_size);
-        let m = trainer.train_step(&batch);
-        let done = trainer.step;
-        if done % 10 == 0 || done == config.steps {
+    while learner.step() < plan.steps {
+        let report = learner.train_step();
+        let done = learner.step();
+        if done.is_multiple_of(10) || done == plan.steps {
             bar.set_position(done as u64);
-            bar.set_message(format!(
-                "bc {:.4} critic {:.3} Q {:.2}",
-                m.bc_loss, m.critic_loss, m.mean_q
-            ));
+            bar.set_message(report.message);
             writeln!(
                 log,
                 "{}",
-                serde_json::json!({"kind": "train", "metrics": m})
+                serde_json::json!({"kind": "train", "metrics": report.metrics})
             )?;
             #[cfg(feature = "rerun")]
             if let Some(rec) = &rec {
                 rec.set_time_sequence("step", done as i64);
-                rec.log("train/bc_loss", &rerun::Scalars::single(m.bc_loss))?;
-                rec.log("train/critic_loss", &rerun::Scalars::single(m.critic_loss))?;
-                rec.log("train/mean_q", &rerun::Scalars::single(m.mean_q))?;
-                if config.state_loss_weight > 0.0 {
-                    rec.log("train/state_loss", &rerun::Scalars::single(m.state_loss))?;
+                for (name, value) in &report.scalars {
+                    rec.log(*name, &rerun::Scalars::single(*value))?;
                 }
             }
         }
-        if done % eval_every == 0 || done == config.steps {
-            let (policy, critic) = trainer.inference_models();
-            let critic_for_report = critic.clone();
-            let critic = critic.filter(|_| config.infer_with_q);
-            let mut positions: Vec<Vec<[f32; 2]>> = vec![Vec::new(); eval_config.episodes];
-            let result = evaluate(
-                &policy,
-                critic.as_ref(),
-                sampler.normalizer(),
-                &manifest.reference_scores,
-                &eval_config,
-                &device,
-                |_, obs| {
-                    for (e, o) in obs.iter().enumerate() {
-                        positions[e].push([o[0], o[1]]);
-                    }
-                },
-            )?;
+        if done.is_multiple_of(plan.eval_every) || done == plan.steps {
+            let mut positions: Vec<Vec<[f32; 2]>> = Vec::new();
+            let result = learner.evaluate(&mut |_, obs| {
+                positions.resize(obs.len(), Vec::new());
+                for (e, o) in obs.iter().enumerate() {
+                    positions[e].push([o[0], o[1]]);
+                }
+            })?;
             let mut line = format!(
                 "step {done}: return {:.2}, normalised {:.1} ± {:.1}",
                 result.mean_return, result.mean_normalized, result.stderr_normalized
             );
             if result.chosen_candidates.len() > 1 {
-                let pairs: Vec<String> = config
+                let pairs: Vec<String> = plan
                     .rtg_targets
                     .iter()
                     .zip(&result.chosen_candidates)
@@ -464,43 +777,17 @@ fn run(args: Args) -> Result<()> {
                     rec.log("eval/trajectories", &rerun::LineStrips3D::new(strips))?;
                 }
             }
-            {
-                let report = probe.report(&policy, critic_for_report.as_ref(), &device);
-                let line = if critic_for_report.is_none() {
-                    format!(
-                        "step {done}: action RMS gap to the data {:.3}",
-                        report.action_rms_gap
-                    )
-                } else {
-                    format!(
-                    "step {done}: Q at data {:.1} (MC return {:.1}, over-estimate on terminal-ended {:.1}, corr {:.2}), at policy {:.1}, at zero {:.1}; action RMS gap {:.3}",
-                    report.q_data,
-                    report.mc_return,
-                    report.overestimate_terminal,
-                    report.q_mc_correlation,
-                    report.q_policy,
-                    report.q_zero,
-                    report.action_rms_gap
-                )
-                };
+            if let Some(diagnostic) = learner.diagnose() {
                 emit(
                     &bar,
                     &mut log,
-                    &line,
-                    serde_json::json!({"kind": "critic", "step": done, "report": report}),
+                    &format!("step {done}: {}", diagnostic.line),
+                    serde_json::json!({"kind": "critic", "step": done, "report": diagnostic.record}),
                 )?;
                 #[cfg(feature = "rerun")]
                 if let Some(rec) = &rec {
-                    for (name, value) in [
-                        ("q_data", report.q_data),
-                        ("q_policy", report.q_policy),
-                        ("mc_return", report.mc_return),
-                        ("action_rms_gap", report.action_rms_gap),
-                    ]
-                    .into_iter()
-                    .filter(|(_, value)| value.is_finite())
-                    {
-                        rec.log(format!("critic/{name}"), &rerun::Scalars::single(value))?;
+                    for (name, value) in &diagnostic.scalars {
+                        rec.log(*name, &rerun::Scalars::single(*value))?;
                     }
                 }
             }
@@ -515,28 +802,268 @@ fn run(args: Args) -> Result<()> {
             summary.evaluations.push((done, result));
             summary.train_seconds += mark.elapsed().as_secs_f64();
             mark = Instant::now();
-            checkpoint::save(&trainer, &summary, &ckpt_dir)?;
+            learner.save(&summary, &plan.out.join("checkpoint"))?;
         }
     }
     bar.finish_and_clear();
-    summary.steps = config.steps;
-    let result = serde_json::json!({ "config": config, "summary": summary });
+    summary.steps = plan.steps;
+    let mut result = serde_json::json!({ "config": plan.config, "summary": summary });
+    if let (Some(fields), Some(extra)) = (result.as_object_mut(), plan.extra.as_object()) {
+        fields.extend(extra.clone());
+    }
     write_atomic(
-        &out.join("result.json"),
+        &plan.out.join("result.json"),
         &serde_json::to_vec_pretty(&result)?,
     )?;
+    Ok(summary)
+}
+
+/// A resumed run's summary (its log cut back to the checkpoint), or a fresh one (its old log
+/// removed).
+fn start_summary(
+    resumed: Option<RunSummary>,
+    out: &Path,
+    step: usize,
+    manifest: &Manifest,
+    method: Algorithm,
+    seed: u64,
+    steps: usize,
+) -> Result<RunSummary> {
+    let log_path = out.join("log.jsonl");
+    match resumed {
+        Some(summary) => {
+            eprintln!("resuming {} at step {step}", out.display());
+            truncate_log(&log_path, step)?;
+            Ok(summary)
+        }
+        None => {
+            if log_path.exists() {
+                fs::remove_file(&log_path)?;
+            }
+            Ok(RunSummary {
+                dataset: manifest.dataset.clone(),
+                env_id: manifest.env_id.clone(),
+                method: Some(method.name().to_string()),
+                seed,
+                steps,
+                ..RunSummary::default()
+            })
+        }
+    }
+}
+
+fn resume_hint(out: &Path) -> String {
+    format!(
+        "resuming {} (pass --restart to start over, or choose another --out)",
+        out.display()
+    )
+}
+
+/// The CQL run for this dataset, configuration and evaluation settings: reused when finished,
+/// resumed when interrupted, trained otherwise, in `<cache-dir>/cql/<dataset>-<key>-s<seed>`
+/// where the key hashes the dataset's sha256, the configuration and the evaluation settings.
+fn cql_stage(
+    args: &Args,
+    dataset: &Dataset,
+    config: &CqlConfig,
+    record: Option<&Path>,
+    restart: bool,
+) -> Result<(PathBuf, RunSummary)> {
+    let manifest = &dataset.manifest;
+    let eval_every = args.eval_every.unwrap_or((config.steps / 5).max(1));
+    let key = serde_json::json!({
+        "dataset_sha256": manifest.sha256,
+        "config": config,
+        "eval_episodes": args.eval_episodes,
+        "eval_every": eval_every,
+    });
+    let key = &sha256_hex(key.to_string().as_bytes())[..16];
+    let dir = args
+        .cache_dir
+        .join("cql")
+        .join(format!("{}-{key}-s{}", manifest.dataset, config.seed));
+    fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let result_path = dir.join("result.json");
+    if result_path.exists() && !restart {
+        let result: serde_json::Value = serde_json::from_slice(&fs::read(&result_path)?)
+            .with_context(|| format!("reading {}", result_path.display()))?;
+        let summary: RunSummary = serde_json::from_value(result["summary"].clone())
+            .with_context(|| format!("reading {}", result_path.display()))?;
+        eprintln!("CQL: reusing the finished run in {}", dir.display());
+        return Ok((dir, summary));
+    }
+    let (mut learner, resumed) = CqlLearner::open(
+        config,
+        dataset,
+        args.eval_episodes,
+        &dir.join("checkpoint"),
+        restart,
+    )
+    .with_context(|| resume_hint(&dir))?;
+    let summary = start_summary(
+        resumed,
+        &dir,
+        learner.step(),
+        manifest,
+        Algorithm::Cql,
+        config.seed,
+        config.steps,
+    )?;
+    let plan = RunPlan {
+        out: &dir,
+        label: format!("CQL {}", manifest.dataset),
+        steps: config.steps,
+        eval_every,
+        config: serde_json::to_value(config)?,
+        extra: serde_json::json!({ "dataset_sha256": manifest.sha256 }),
+        record,
+        rtg_targets: Vec::new(),
+    };
+    let summary = drive(&mut learner, summary, &plan, manifest)?;
+    Ok((dir, summary))
+}
+
+/// QDT's returns-to-go from the finished CQL stage in `stage` (cached there).
+fn relabelled_returns(stage: &Path, dataset: &Dataset, config: &CqlConfig) -> Result<Vec<f32>> {
+    let path = stage.join("relabelled_rtg.f32le");
+    let n = dataset.transitions.len();
+    if let Ok(bytes) = fs::read(&path) {
+        if bytes.len() == 4 * n {
+            return Ok(bytes
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect());
+        }
+    }
+    let device = Device::flex();
+    let (s, a) = (
+        dataset.manifest.observation_dim,
+        dataset.manifest.action_dim,
+    );
+    let (trainer, _): (CqlTrainer, RunSummary) =
+        checkpoint::load_cql(config, s, a, &device, &stage.join("checkpoint"))
+            .with_context(|| format!("loading the CQL stage in {}", stage.display()))?;
+    let (actor, critic) = trainer.inference_models();
+    let sampler = TransitionSampler::new(&dataset.transitions, config.delayed_reward);
+    eprintln!("QDT: relabelling {n} returns-to-go with the CQL value");
+    let values = state_values(
+        &actor,
+        &critic,
+        sampler.states(),
+        s,
+        QDT_VALUE_SAMPLES,
+        config.seed ^ 0x0d7_5a3e,
+        &device,
+    );
+    let rtg = relabel_returns(
+        &dataset.transitions.rewards,
+        &dataset.trajectories(),
+        &values,
+    );
+    let bytes: Vec<u8> = rtg.iter().flat_map(|v| v.to_le_bytes()).collect();
+    write_atomic(&path, &bytes)?;
+    Ok(rtg)
+}
+
+fn print_result(
+    manifest: &Manifest,
+    method: Algorithm,
+    seed: u64,
+    summary: &RunSummary,
+    out: &Path,
+) {
     let (ls, last) = summary.last.as_ref().expect("at least one evaluation");
     let (bs, best) = summary.best.as_ref().expect("at least one evaluation");
     println!(
-        "{} {:?} seed {}: last (step {ls}) {:.1} ± {:.1}, best (step {bs}, selected on evaluation returns) {:.1} ± {:.1} -> {}",
+        "{} {} seed {seed}: last (step {ls}) {:.1} ± {:.1}, best (step {bs}, selected on evaluation returns) {:.1} ± {:.1} -> {}",
         manifest.dataset,
-        config.method,
-        config.seed,
+        method.name().to_uppercase(),
         last.mean_normalized,
         last.stderr_normalized,
         best.mean_normalized,
         best.stderr_normalized,
         out.display()
     );
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    qtbench_agent::keep_freed_tensor_memory();
+    qtbench_agent::on_tensor_threads(|| run(args))
+}
+
+fn run(args: Args) -> Result<()> {
+    let dataset = qtbench_datasets::load(&args.dataset)
+        .with_context(|| format!("loading dataset {}", args.dataset.display()))?;
+    let manifest = dataset.manifest.clone();
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from("results/train").join(format!(
+            "{}-{}-s{}",
+            manifest.dataset,
+            args.method.name(),
+            args.seed
+        ))
+    });
+    fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+
+    if args.method == Algorithm::Cql {
+        let config = cql_config_from(&args, &manifest, args.steps)?;
+        let (stage, summary) = cql_stage(
+            &args,
+            &dataset,
+            &config,
+            args.record.as_deref(),
+            args.restart,
+        )?;
+        if stage != out {
+            for name in ["result.json", "log.jsonl"] {
+                let bytes = fs::read(stage.join(name))?;
+                write_atomic(&out.join(name), &bytes)?;
+            }
+        }
+        print_result(&manifest, args.method, config.seed, &summary, &out);
+        return Ok(());
+    }
+
+    let config = config_from(&args, &manifest)?;
+    let (relabelled, extra) = if args.method == Algorithm::Qdt {
+        let cql = cql_config_from(&args, &manifest, args.cql_steps.or(args.steps))?;
+        let (stage, _) = cql_stage(&args, &dataset, &cql, None, false)?;
+        let rtg = relabelled_returns(&stage, &dataset, &cql)?;
+        let extra = serde_json::json!({ "cql_stage": { "dir": stage, "config": cql } });
+        (Some(rtg), extra)
+    } else {
+        (None, serde_json::json!({}))
+    };
+    let (mut learner, resumed) = TransformerLearner::open(
+        &config,
+        &dataset,
+        relabelled,
+        args.eval_episodes,
+        &out.join("checkpoint"),
+        args.restart,
+    )
+    .with_context(|| resume_hint(&out))?;
+    let summary = start_summary(
+        resumed,
+        &out,
+        learner.step(),
+        &manifest,
+        args.method,
+        config.seed,
+        config.steps,
+    )?;
+    let plan = RunPlan {
+        out: &out,
+        label: format!("{} {}", args.method.name().to_uppercase(), manifest.dataset),
+        steps: config.steps,
+        eval_every: args.eval_every.unwrap_or((config.steps / 5).max(1)),
+        config: serde_json::to_value(&config)?,
+        extra,
+        record: args.record.as_deref(),
+        rtg_targets: config.rtg_targets.clone(),
+    };
+    let summary = drive(&mut learner, summary, &plan, &manifest)?;
+    print_result(&manifest, args.method, config.seed, &summary, &out);
     Ok(())
 }

@@ -1,0 +1,67 @@
+"""Anchor: milliseconds per `ContinuousCQL.train` of CORL's `algorithms/offline/cql.py` (PyTorch).
+
+The shapes are those of `bench train`'s `cql` row: batch 256, 3x256 actor and critics with CORL's
+orthogonal initialisation, state 17 and action 6 (walker2d-like), 10 sampled actions per state,
+importance sampling, no Lagrange multiplier, automatic entropy tuning.
+
+    python cql_step.py --corl CORL_CLONE --threads 1 [--steps 20]
+
+CORL's module imports d4rl, gym, pyrallis and wandb at the top; none is used by the training
+step, so empty stand-ins are installed before the import.
+Prints one JSON line: {"anchor": "corl-cql", "threads": ..., "ms_per_step": ...}.
+"""
+import argparse
+import json
+import sys
+import time
+import types
+
+parser = argparse.ArgumentParser()
+parser.add_argument("--corl", required=True, help="a checkout of tinkoff-ai/CORL")
+parser.add_argument("--threads", type=int, default=1)
+parser.add_argument("--steps", type=int, default=20)
+args = parser.parse_args()
+for name in ("d4rl", "gym", "pyrallis", "wandb"):
+    sys.modules[name] = types.ModuleType(name)
+sys.modules["gym"].Env = object
+sys.modules["pyrallis"].wrap = lambda *a, **k: (lambda f: f)
+sys.path.insert(0, args.corl + "/algorithms/offline")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+torch.set_num_threads(args.threads)
+torch.manual_seed(0)
+import cql  # noqa: E402
+
+state_dim, action_dim, batch = 17, 6, 256
+q1 = cql.FullyConnectedQFunction(state_dim, action_dim, True, 3)
+q2 = cql.FullyConnectedQFunction(state_dim, action_dim, True, 3)
+actor = cql.TanhGaussianPolicy(state_dim, action_dim, 1.0, orthogonal_init=True)
+learner = cql.ContinuousCQL(
+    critic_1=q1, critic_1_optimizer=torch.optim.Adam(q1.parameters(), 3e-4),
+    critic_2=q2, critic_2_optimizer=torch.optim.Adam(q2.parameters(), 3e-4),
+    actor=actor, actor_optimizer=torch.optim.Adam(actor.parameters(), 3e-5),
+    target_entropy=-float(action_dim), discount=0.99, alpha_multiplier=1.0,
+    use_automatic_entropy_tuning=True, backup_entropy=False, policy_lr=3e-5, qf_lr=3e-4,
+    soft_target_update_rate=5e-3, bc_steps=0, target_update_period=1, cql_n_actions=10,
+    cql_importance_sample=True, cql_lagrange=False, cql_target_action_gap=-1.0, cql_temp=1.0,
+    cql_alpha=10.0, cql_max_target_backup=False, cql_clip_diff_min=-np.inf,
+    cql_clip_diff_max=np.inf, device="cpu")
+
+
+def transitions():
+    """(s, a, r, s', done) as CORL's replay buffer returns them."""
+    return [torch.randn(batch, state_dim), torch.rand(batch, action_dim) * 2 - 1,
+            torch.rand(batch, 1), torch.randn(batch, state_dim), torch.zeros(batch, 1)]
+
+
+for _ in range(3):
+    learner.train(transitions())
+batches = [transitions() for _ in range(args.steps)]
+start = time.perf_counter()
+for b in batches:
+    learner.train(b)
+ms = (time.perf_counter() - start) * 1e3 / args.steps
+print(json.dumps({"anchor": "corl-cql", "torch": torch.__version__, "threads": args.threads,
+                  "ms_per_step": ms}))
