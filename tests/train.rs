@@ -1,4 +1,4 @@
-//! End-to-end learning check: collect a small maze2d dataset, train QT on it with the `train`
+//! End-to-end learning checks: collect a small maze2d dataset, train on it with the `train`
 //! binary, and require a normalised score well above a random policy's (0 by definition).
 //!
 //! The dataset is the dense-reward umaze and η is 1, not the paper's 5: the guard is that the
@@ -23,10 +23,8 @@ fn train(data: &Path, out: &Path) -> Output {
         .unwrap()
 }
 
-#[test]
-fn qt_learns_umaze_from_a_small_dataset() {
-    let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("umaze");
+/// The dense umaze of the tests: 100k transitions, seed 1.
+fn collect_dense_umaze(data: &Path) {
     let run = Command::new(env!("CARGO_BIN_EXE_collect"))
         .args([
             "maze2d-umaze-dense-v1",
@@ -36,18 +34,31 @@ fn qt_learns_umaze_from_a_small_dataset() {
             "1",
             "--out",
         ])
-        .arg(&data)
+        .arg(data)
         .output()
         .unwrap();
-    let stderr = |o: &Output| String::from_utf8_lossy(&o.stderr).into_owned();
     assert!(run.status.success(), "{}", stderr(&run));
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn result_of(out: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(out.join("result.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn qt_learns_umaze_from_a_small_dataset() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("umaze");
+    collect_dense_umaze(&data);
 
     let out = tmp.path().join("run");
     let run = train(&data, &out);
     assert!(run.status.success(), "{}", stderr(&run));
 
-    let result: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("result.json")).unwrap()).unwrap();
+    let result = result_of(&out);
     let summary = &result["summary"];
     let last = summary["last"][1]["mean_normalized"].as_f64().unwrap();
     let last_stderr = summary["last"][1]["stderr_normalized"].as_f64().unwrap();
@@ -76,4 +87,81 @@ fn qt_learns_umaze_from_a_small_dataset() {
     let again = train(&data, &out);
     assert!(again.status.success(), "{}", stderr(&again));
     assert!(stderr(&again).contains("resuming"), "{}", stderr(&again));
+}
+
+fn train_baseline(method: &str, data: &Path, cache: &Path, out: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(["--method", method, "--steps", "1500", "--eval-every", "750"])
+        .args(["--seed", "0", "--dataset"])
+        .arg(data)
+        .arg("--cache-dir")
+        .arg(cache)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
+/// CQL and QDT through `train`, on the same data as the QT test. CQL's 1500 steps were chosen
+/// on evaluation returns (at 3000 it falls to −23.9: its conservative Q is still drifting
+/// down at CORL's learning rates, see issue 12), so this only guards that it learns at all.
+/// QDT's DT does not beat random at this budget (neither does plain DT: −8.5), so for it the
+/// test checks the pipeline: the shared CQL stage, relabelled returns that never lower the
+/// true ones, and the result's fields.
+#[test]
+fn cql_learns_umaze_and_qdt_reuses_its_cql_stage() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("umaze");
+    collect_dense_umaze(&data);
+    let cache = tmp.path().join("cache");
+
+    let cql_out = tmp.path().join("cql");
+    let run = train_baseline("cql", &data, &cache, &cql_out);
+    assert!(run.status.success(), "{}", stderr(&run));
+    let result = result_of(&cql_out);
+    let last = &result["summary"]["last"][1];
+    let (score, se) = (
+        last["mean_normalized"].as_f64().unwrap(),
+        last["stderr_normalized"].as_f64().unwrap(),
+    );
+    eprintln!("CQL umaze-dense: last {score:.1} ± {se:.1}");
+    assert!(
+        score > 10.0 && score > 2.0 * se,
+        "CQL's last normalised score {score} ± {se} is not clearly above random (0)"
+    );
+    assert_eq!(result["summary"]["method"], "cql");
+    assert_eq!(
+        result["config"]["lagrange"], true,
+        "maze2d uses CORL's Lagrange CQL"
+    );
+
+    let qdt_out = tmp.path().join("qdt");
+    let run = train_baseline("qdt", &data, &cache, &qdt_out);
+    assert!(run.status.success(), "{}", stderr(&run));
+    assert!(stderr(&run).contains("CQL: reusing"), "{}", stderr(&run));
+    let result = result_of(&qdt_out);
+    assert_eq!(result["summary"]["method"], "qdt");
+    assert_eq!(result["config"]["method"], "dt");
+    let stage = Path::new(result["cql_stage"]["dir"].as_str().unwrap()).to_path_buf();
+    assert!(stage.starts_with(&cache));
+    // The relabelled returns-to-go are at least the true ones, transition by transition.
+    let bytes = std::fs::read(stage.join("relabelled_rtg.f32le")).unwrap();
+    let relabelled: Vec<f32> = bytes
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    let dataset = qtbench_datasets::load(&data).unwrap();
+    assert_eq!(relabelled.len(), dataset.transitions.len());
+    for range in dataset.trajectories() {
+        let mut true_rtg = 0.0f32;
+        for t in range.rev() {
+            true_rtg += dataset.transitions.rewards[t];
+            assert!(relabelled[t] >= true_rtg - 1e-3 * (1.0 + true_rtg.abs()));
+        }
+    }
+    let qdt = result["summary"]["last"][1]["mean_normalized"]
+        .as_f64()
+        .unwrap();
+    eprintln!("QDT umaze-dense: last {qdt:.1}");
+    assert!(qdt.is_finite());
 }

@@ -1,0 +1,129 @@
+//! Budgets a table runs at: `smoke` (tests), `quick` (the default, 2 CPU cores), `paper`.
+
+use serde::{Deserialize, Serialize};
+
+/// Everything a preset decides; any field can be overridden (`ablate --set FIELD=VALUE`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Preset {
+    pub name: String,
+    /// `train --preset`: network sizes (`small` or `paper`).
+    pub network: String,
+    /// Gradient steps of every method (QDT's DT and its CQL stage too).
+    pub steps: usize,
+    /// Evaluate every this many steps (the last step is always evaluated).
+    pub eval_every: usize,
+    /// Evaluation episodes on maze2d (their returns are bimodal: reach-and-stay or nothing).
+    pub maze_episodes: usize,
+    pub locomotion_episodes: usize,
+    /// The reported seeds (tuning used 100 and up; reported tables never do).
+    pub seeds: Vec<u64>,
+    /// Transitions per maze2d dataset (None: D4RL's sizes, `collect`'s default).
+    pub maze_transitions: Option<usize>,
+    /// Transitions per locomotion dataset (None: `collect`'s default).
+    pub locomotion_transitions: Option<usize>,
+}
+
+/// Every preset's name.
+pub const PRESET_NAMES: [&str; 3] = ["smoke", "quick", "paper"];
+
+/// The preset called `name`.
+///
+/// `quick` was chosen on tuning seeds 100–102 (issue 11's curves, small preset): on
+/// maze2d-medium QT led DT by 33.6 to 10.5 at 3000 steps and by 34.9 to 11.3 at 5000, so 3000
+/// steps keep the ordering at 60 % of the cost; maze returns are bimodal (462–580 or 0), so
+/// 50 evaluation episodes per maze; 200k transitions per maze (every maze's data still
+/// covers its cells) instead of D4RL's 1–4M.
+pub fn preset(name: &str) -> Result<Preset, String> {
+    match name {
+        "smoke" => Ok(Preset {
+            name: "smoke".into(),
+            network: "small".into(),
+            steps: 20,
+            eval_every: 20,
+            maze_episodes: 2,
+            locomotion_episodes: 1,
+            seeds: vec![0],
+            maze_transitions: Some(3_000),
+            locomotion_transitions: Some(3_000),
+        }),
+        "quick" => Ok(Preset {
+            name: "quick".into(),
+            network: "small".into(),
+            steps: 3_000,
+            eval_every: 1_500,
+            maze_episodes: 50,
+            locomotion_episodes: 10,
+            seeds: vec![0, 1, 2],
+            maze_transitions: Some(200_000),
+            locomotion_transitions: None,
+        }),
+        "paper" => Ok(Preset {
+            name: "paper".into(),
+            network: "paper".into(),
+            steps: 100_000,
+            eval_every: 10_000,
+            maze_episodes: 100,
+            locomotion_episodes: 10,
+            seeds: vec![0, 1, 2],
+            maze_transitions: None,
+            locomotion_transitions: None,
+        }),
+        other => Err(format!(
+            "unknown preset `{other}`; known: {}",
+            PRESET_NAMES.join(", ")
+        )),
+    }
+}
+
+impl Preset {
+    pub fn is_maze(dataset: &str) -> bool {
+        dataset.starts_with("maze2d-")
+    }
+
+    pub fn episodes(&self, dataset: &str) -> usize {
+        if Self::is_maze(dataset) {
+            self.maze_episodes
+        } else {
+            self.locomotion_episodes
+        }
+    }
+
+    pub fn transitions(&self, dataset: &str) -> Option<usize> {
+        if Self::is_maze(dataset) {
+            self.maze_transitions
+        } else {
+            self.locomotion_transitions
+        }
+    }
+
+    /// `FIELD=VALUE` overrides on the preset's JSON form (VALUE in JSON; a bare word is a
+    /// string).
+    pub fn with_overrides(self, overrides: &[String]) -> Result<Self, String> {
+        let mut value = serde_json::to_value(&self).map_err(|e| e.to_string())?;
+        for item in overrides {
+            let (field, raw) = item
+                .split_once('=')
+                .ok_or_else(|| format!("--set expects FIELD=VALUE, got `{item}`"))?;
+            let fields = value.as_object_mut().expect("a preset is a JSON object");
+            if !fields.contains_key(field) {
+                let mut known: Vec<&str> = fields.keys().map(String::as_str).collect();
+                known.sort_unstable();
+                return Err(format!(
+                    "--set: unknown preset field `{field}`; known: {}",
+                    known.join(", ")
+                ));
+            }
+            let parsed = serde_json::from_str(raw)
+                .unwrap_or_else(|_| serde_json::Value::String(raw.to_string()));
+            fields.insert(field.to_string(), parsed);
+        }
+        let preset: Preset = serde_json::from_value(value)
+            .map_err(|e| format!("--set: a value does not fit its field's type: {e}"))?;
+        if preset.steps == 0 || preset.eval_every == 0 || preset.seeds.is_empty() {
+            return Err(
+                "a preset needs positive steps and eval_every and at least one seed".into(),
+            );
+        }
+        Ok(preset)
+    }
+}

@@ -1,0 +1,375 @@
+//! A table's report from its finished runs: mean ± standard error over seeds of the normalised
+//! score, last and best evaluation side by side, the paper's number beside ours; Markdown, CSV
+//! and a grouped-bar picture.
+
+use std::fs;
+use std::path::Path;
+
+use qtbench_agent::eval::mean_stderr;
+use serde::{Deserialize, Serialize};
+
+use super::{Preset, Table};
+
+/// What `ablate` writes for one finished (cell, seed), atomically, beside the table's others.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunRecord {
+    pub table: String,
+    pub row: String,
+    pub column: String,
+    pub method: String,
+    pub dataset: String,
+    pub dataset_sha256: String,
+    pub seed: u64,
+    pub preset: Preset,
+    pub git_revision: String,
+    /// Normalised score of the last evaluation (mean over its episodes).
+    pub last: f64,
+    /// The best evaluation's, selected on evaluation returns.
+    pub best: f64,
+    pub wall_seconds: f64,
+    /// `train`'s whole `result.json`: configuration, every evaluation (the curve).
+    pub train_result: serde_json::Value,
+}
+
+/// Every run record under `dir` (`*.json`), unreadable files named in the error.
+pub fn read_records(dir: &Path) -> Result<Vec<RunRecord>, String> {
+    let Ok(entries) = fs::read_dir(dir) else {
+        return Ok(Vec::new());
+    };
+    let mut paths: Vec<_> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    paths.sort();
+    paths
+        .iter()
+        .map(|p| {
+            let bytes = fs::read(p).map_err(|e| format!("{}: {e}", p.display()))?;
+            serde_json::from_slice(&bytes).map_err(|e| format!("{}: {e}", p.display()))
+        })
+        .collect()
+}
+
+/// One cell over its seeds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CellStats {
+    pub seeds: Vec<u64>,
+    pub last_mean: f64,
+    pub last_stderr: f64,
+    pub best_mean: f64,
+    pub best_stderr: f64,
+    pub wall_seconds: f64,
+}
+
+/// The statistics of the records of (row, column), None when it has none.
+pub fn cell_stats(records: &[RunRecord], row: &str, column: &str) -> Option<CellStats> {
+    let mine: Vec<&RunRecord> = records
+        .iter()
+        .filter(|r| r.row == row && r.column == column)
+        .collect();
+    if mine.is_empty() {
+        return None;
+    }
+    let last: Vec<f64> = mine.iter().map(|r| r.last).collect();
+    let best: Vec<f64> = mine.iter().map(|r| r.best).collect();
+    let (last_mean, last_stderr) = mean_stderr(&last);
+    let (best_mean, best_stderr) = mean_stderr(&best);
+    let mut seeds: Vec<u64> = mine.iter().map(|r| r.seed).collect();
+    seeds.sort_unstable();
+    Some(CellStats {
+        seeds,
+        last_mean,
+        last_stderr,
+        best_mean,
+        best_stderr,
+        wall_seconds: mine.iter().map(|r| r.wall_seconds).sum(),
+    })
+}
+
+fn fmt_paper(p: Option<f64>) -> String {
+    p.map_or("–".into(), |v| format!("{v:.1}"))
+}
+
+/// The Markdown report: one line per row, each cell "last ± se / best ± se (paper p)", the row's
+/// best last mean in bold.
+pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String {
+    let mut out = format!("## {}\n\n", table.title);
+    out.push_str(&format!(
+        "Preset `{}` ({} network, {} steps, evaluation every {} steps, {} maze / {} locomotion episodes), seeds {:?}. \
+         Each cell: normalised score, mean ± standard error over seeds, of the **last** evaluation / of the **best** \
+         evaluation (selected on evaluation returns, as the paper reports), then the paper's number (mean of 3 seeds, \
+         D4RL; qtbench's environments are re-creations, so only orderings compare). Bold: the row's best last score.\n\n",
+        preset.name,
+        preset.network,
+        preset.steps,
+        preset.eval_every,
+        preset.maze_episodes,
+        preset.locomotion_episodes,
+        preset.seeds
+    ));
+    out.push_str(&format!("| | {} |\n", table.columns.join(" | ")));
+    out.push_str(&format!("|---|{}\n", "---|".repeat(table.columns.len())));
+    let mut wall = 0.0;
+    let mut missing = 0;
+    for row in &table.rows {
+        let stats: Vec<Option<CellStats>> = table
+            .columns
+            .iter()
+            .map(|c| cell_stats(records, row, c))
+            .collect();
+        let top = stats
+            .iter()
+            .flatten()
+            .map(|s| s.last_mean)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let cells: Vec<String> = table
+            .columns
+            .iter()
+            .zip(&stats)
+            .map(|(column, s)| {
+                let paper = table.cell(row, column).and_then(|c| c.paper);
+                match s {
+                    None => {
+                        missing += 1;
+                        format!("missing (paper {})", fmt_paper(paper))
+                    }
+                    Some(s) => {
+                        wall += s.wall_seconds;
+                        let last = format!("{:.1} ± {:.1}", s.last_mean, s.last_stderr);
+                        let last = if s.last_mean == top {
+                            format!("**{last}**")
+                        } else {
+                            last
+                        };
+                        let partial = if s.seeds.len() < preset.seeds.len() {
+                            format!(" [{} of {} seeds]", s.seeds.len(), preset.seeds.len())
+                        } else {
+                            String::new()
+                        };
+                        format!(
+                            "{last} / {:.1} ± {:.1} (paper {}){partial}",
+                            s.best_mean,
+                            s.best_stderr,
+                            fmt_paper(paper)
+                        )
+                    }
+                }
+            })
+            .collect();
+        out.push_str(&format!("| {row} | {} |\n", cells.join(" | ")));
+    }
+    out.push_str(&format!(
+        "\nWall time of the finished runs: {:.1} h; missing cells: {missing} of {}.\n",
+        wall / 3600.0,
+        table.cells.len()
+    ));
+    out
+}
+
+/// The CSV report: one line per cell.
+pub fn csv(table: &Table, preset: &Preset, records: &[RunRecord]) -> String {
+    let mut out = String::from(
+        "table,preset,row,column,seeds,last_mean,last_stderr,best_mean,best_stderr,paper,wall_seconds\n",
+    );
+    for cell in &table.cells {
+        let paper = cell.paper.map_or(String::new(), |p| p.to_string());
+        match cell_stats(records, &cell.row, &cell.column) {
+            Some(s) => out.push_str(&format!(
+                "{},{},{},{},{},{},{},{},{},{},{:.1}\n",
+                table.name,
+                preset.name,
+                cell.row,
+                cell.column,
+                s.seeds
+                    .iter()
+                    .map(u64::to_string)
+                    .collect::<Vec<_>>()
+                    .join(" "),
+                s.last_mean,
+                s.last_stderr,
+                s.best_mean,
+                s.best_stderr,
+                paper,
+                s.wall_seconds
+            )),
+            None => out.push_str(&format!(
+                "{},{},{},{},,,,,,{paper},\n",
+                table.name, preset.name, cell.row, cell.column
+            )),
+        }
+    }
+    out
+}
+
+/// The picture: one group of bars per row, one bar per column (our last evaluation, mean with
+/// a standard-error bar), the paper's number as a black tick over each bar.
+pub fn svg(table: &Table, preset: &Preset, records: &[RunRecord]) -> Result<String, String> {
+    use plotters::prelude::*;
+
+    let columns = table.columns.len();
+    let groups = table.rows.len();
+    let mut values: Vec<f64> = vec![0.0];
+    for row in &table.rows {
+        for column in &table.columns {
+            if let Some(s) = cell_stats(records, row, column) {
+                values.push(s.last_mean + s.last_stderr);
+                values.push(s.last_mean - s.last_stderr);
+            }
+            if let Some(p) = table.cell(row, column).and_then(|c| c.paper) {
+                values.push(p);
+            }
+        }
+    }
+    let top = values.iter().cloned().fold(f64::NEG_INFINITY, f64::max) * 1.1 + 1.0;
+    let bottom = values
+        .iter()
+        .cloned()
+        .fold(f64::INFINITY, f64::min)
+        .min(0.0)
+        * 1.1;
+    let width = (120 + groups * (columns * 22 + 30)).max(640) as u32;
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (width, 480)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(
+                format!(
+                    "{} — preset {}, last evaluation ± s.e.; ticks: paper",
+                    table.title, preset.name
+                ),
+                ("sans-serif", 16),
+            )
+            .margin(10)
+            .x_label_area_size(90)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0.0..groups as f64, bottom..top)
+            .map_err(|e| e.to_string())?;
+        let rows = table.rows.clone();
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(groups * 2 + 1)
+            .x_label_formatter(&|x| {
+                let i = x.floor() as usize;
+                if (x - i as f64 - 0.5).abs() < 1e-6 && i < rows.len() {
+                    rows[i].clone()
+                } else {
+                    String::new()
+                }
+            })
+            .y_desc("normalised score")
+            .draw()
+            .map_err(|e| e.to_string())?;
+        let bar = 0.8 / columns as f64;
+        for (g, row) in table.rows.iter().enumerate() {
+            for (c, column) in table.columns.iter().enumerate() {
+                let x0 = g as f64 + 0.1 + c as f64 * bar;
+                let x1 = x0 + bar * 0.9;
+                let colour = Palette99::pick(c).to_rgba();
+                if let Some(s) = cell_stats(records, row, column) {
+                    chart
+                        .draw_series(std::iter::once(Rectangle::new(
+                            [(x0, 0.0), (x1, s.last_mean)],
+                            colour.filled(),
+                        )))
+                        .map_err(|e| e.to_string())?;
+                    let mid = (x0 + x1) / 2.0;
+                    chart
+                        .draw_series(std::iter::once(PathElement::new(
+                            vec![
+                                (mid, s.last_mean - s.last_stderr),
+                                (mid, s.last_mean + s.last_stderr),
+                            ],
+                            BLACK.stroke_width(1),
+                        )))
+                        .map_err(|e| e.to_string())?;
+                }
+                if let Some(p) = table.cell(row, column).and_then(|c| c.paper) {
+                    chart
+                        .draw_series(std::iter::once(PathElement::new(
+                            vec![(x0, p), (x1, p)],
+                            BLACK.stroke_width(3),
+                        )))
+                        .map_err(|e| e.to_string())?;
+                }
+            }
+        }
+        // The legend: one swatch per column.
+        for (c, column) in table.columns.iter().enumerate() {
+            let x = 70 + c as i32 * 110;
+            root.draw(&Rectangle::new(
+                [(x, 30), (x + 14, 44)],
+                Palette99::pick(c).to_rgba().filled(),
+            ))
+            .map_err(|e| e.to_string())?;
+            root.draw(&Text::new(column.clone(), (x + 18, 31), ("sans-serif", 13)))
+                .map_err(|e| e.to_string())?;
+        }
+        root.present().map_err(|e| e.to_string())?;
+    }
+    Ok(svg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ablate::{preset, table};
+
+    fn record(row: &str, column: &str, seed: u64, last: f64, best: f64) -> RunRecord {
+        RunRecord {
+            table: "stitching".into(),
+            row: row.into(),
+            column: column.into(),
+            method: "qt".into(),
+            dataset: "maze2d-umaze-v1".into(),
+            dataset_sha256: "0".into(),
+            seed,
+            preset: preset("smoke").unwrap(),
+            git_revision: "test".into(),
+            last,
+            best,
+            wall_seconds: 60.0,
+            train_result: serde_json::Value::Null,
+        }
+    }
+
+    #[test]
+    fn cell_statistics_are_the_mean_and_standard_error_over_seeds() {
+        let records = vec![
+            record("umaze", "QT", 0, 10.0, 20.0),
+            record("umaze", "QT", 1, 20.0, 20.0),
+            record("umaze", "QT", 2, 60.0, 80.0),
+            record("umaze", "DT", 0, 5.0, 7.0),
+        ];
+        let s = cell_stats(&records, "umaze", "QT").unwrap();
+        // mean 30; sample variance ((−20)² + (−10)² + 30²)/2 = 700; se = √(700/3).
+        assert_eq!(s.last_mean, 30.0);
+        assert!((s.last_stderr - (700.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        assert_eq!(s.best_mean, 40.0);
+        assert!((s.best_stderr - (1200.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        assert_eq!(s.seeds, vec![0, 1, 2]);
+        let one = cell_stats(&records, "umaze", "DT").unwrap();
+        assert_eq!((one.last_mean, one.last_stderr), (5.0, 0.0));
+        assert!(cell_stats(&records, "medium", "QT").is_none());
+
+        let t = table("stitching").unwrap();
+        let p = preset("smoke").unwrap();
+        let md = markdown(&t, &p, &records);
+        assert!(
+            md.contains("**30.0 ± 15.3** / 40.0 ± 20.0 (paper 105.4)"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| umaze | missing (paper 94.7) | 5.0 ± 0.0 / 7.0 ± 0.0 (paper 31.0)"),
+            "{md}"
+        );
+        assert!(md.contains("missing cells: 30 of 32"), "{md}");
+        let csv = csv(&t, &p, &records);
+        assert!(
+            csv.contains("stitching,smoke,umaze,QT,0 1 2,30,15.275"),
+            "{csv}"
+        );
+        assert!(csv.contains("stitching,smoke,medium,QT,,,,,,172,"), "{csv}");
+    }
+}

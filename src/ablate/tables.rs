@@ -1,0 +1,389 @@
+//! The paper's ablation tables as data: one definition each, cells as in the paper.
+
+/// One `train` argument of a cell; RTG targets that depend on the dataset's expert return are
+/// resolved once the dataset exists.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Arg {
+    Plain(String),
+    /// `--set rtg_targets=[f · expert return]`: the paper's fixed RTG scaled to this suite.
+    RtgFraction(f64),
+}
+
+/// One cell: a method with its flags on a dataset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Cell {
+    pub row: String,
+    pub column: String,
+    /// `collect` id of the dataset.
+    pub dataset: String,
+    /// `train --method`.
+    pub method: String,
+    pub args: Vec<Arg>,
+    /// The paper's number for this cell (normalised score, mean over 3 seeds).
+    pub paper: Option<f64>,
+}
+
+impl Cell {
+    /// A file-name-safe id, unique within its table.
+    pub fn slug(&self) -> String {
+        format!("{}--{}", self.row, self.column)
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '-' || c == '.' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect()
+    }
+}
+
+/// A table: its cells in reading order (rows, then columns).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Table {
+    pub name: &'static str,
+    pub title: &'static str,
+    pub rows: Vec<String>,
+    pub columns: Vec<String>,
+    pub cells: Vec<Cell>,
+}
+
+impl Table {
+    pub fn cell(&self, row: &str, column: &str) -> Option<&Cell> {
+        self.cells
+            .iter()
+            .find(|c| c.row == row && c.column == column)
+    }
+
+    /// Datasets the table trains on, in first-use order.
+    pub fn datasets(&self) -> Vec<String> {
+        let mut out: Vec<String> = Vec::new();
+        for c in &self.cells {
+            if !out.contains(&c.dataset) {
+                out.push(c.dataset.clone());
+            }
+        }
+        out
+    }
+}
+
+/// Every table's name, in `ablate list` order.
+pub const TABLE_NAMES: [&str; 5] = ["stitching", "sparse-reward", "eta", "horizon", "rtg"];
+
+/// The table called `name`.
+pub fn table(name: &str) -> Result<Table, String> {
+    match name {
+        "stitching" => Ok(stitching()),
+        "sparse-reward" => Ok(sparse_reward()),
+        "eta" => Ok(eta()),
+        "horizon" => Ok(horizon()),
+        "rtg" => Ok(rtg()),
+        other => Err(format!(
+            "unknown table `{other}`; known: {}",
+            TABLE_NAMES.join(", ")
+        )),
+    }
+}
+
+fn plain(args: &[&str]) -> Vec<Arg> {
+    args.iter().map(|a| Arg::Plain(a.to_string())).collect()
+}
+
+/// Builds a table from rows (label, dataset, paper numbers per column) and columns (label,
+/// method, args).
+fn grid(
+    name: &'static str,
+    title: &'static str,
+    rows: &[(&str, &str, [Option<f64>; 4])],
+    columns: &[(&str, &str, &[&str])],
+) -> Table {
+    let mut cells = Vec::new();
+    for (row, dataset, paper) in rows {
+        for (i, (column, method, args)) in columns.iter().enumerate() {
+            cells.push(Cell {
+                row: row.to_string(),
+                column: column.to_string(),
+                dataset: dataset.to_string(),
+                method: method.to_string(),
+                args: plain(args),
+                paper: paper.get(i).copied().flatten(),
+            });
+        }
+    }
+    Table {
+        name,
+        title,
+        rows: rows.iter().map(|r| r.0.to_string()).collect(),
+        columns: columns.iter().map(|c| c.0.to_string()).collect(),
+        cells,
+    }
+}
+
+const BASELINE_COLUMNS: [(&str, &str, &[&str]); 4] = [
+    ("CQL", "cql", &[]),
+    ("DT", "dt", &[]),
+    ("QDT", "qdt", &[]),
+    ("QT", "qt", &[]),
+];
+
+/// Table 4: stitching on maze2d, sparse and dense rewards.
+fn stitching() -> Table {
+    let rows = [
+        ("open", "maze2d-open-v0", [216.7, 196.4, 190.1, 497.9]),
+        ("umaze", "maze2d-umaze-v1", [94.7, 31.0, 57.3, 105.4]),
+        ("medium", "maze2d-medium-v1", [41.8, 8.2, 13.3, 172.0]),
+        ("large", "maze2d-large-v1", [49.6, 2.3, 31.0, 240.1]),
+        (
+            "open-dense",
+            "maze2d-open-dense-v0",
+            [307.6, 346.2, 325.7, 608.4],
+        ),
+        (
+            "umaze-dense",
+            "maze2d-umaze-dense-v1",
+            [72.7, -6.8, 58.6, 103.1],
+        ),
+        (
+            "medium-dense",
+            "maze2d-medium-dense-v1",
+            [70.9, 31.5, 42.3, 111.9],
+        ),
+        (
+            "large-dense",
+            "maze2d-large-dense-v1",
+            [90.9, 45.3, 62.2, 177.2],
+        ),
+    ]
+    .map(|(r, d, p)| (r, d, p.map(Some)));
+    grid(
+        "stitching",
+        "Table 4: stitching (maze2d, sparse and dense reward)",
+        &rows,
+        &BASELINE_COLUMNS,
+    )
+}
+
+/// Table 5: delayed (sparse) and dense rewards on the locomotion bodies, columns in the
+/// paper's order.
+fn sparse_reward() -> Table {
+    // Paper numbers: (delayed DT, CQL, QDT, QT), (dense DT, CQL, QDT, QT).
+    let paper: [(&str, &str, [f64; 4], [f64; 4]); 6] = [
+        (
+            "halfcheetah-medium",
+            "halfcheetah-like-medium-v0",
+            [42.2, 1.0, 42.4, 43.3],
+            [42.6, 49.2, 42.3, 51.4],
+        ),
+        (
+            "hopper-medium",
+            "hopper-like-medium-v0",
+            [57.3, 23.3, 50.7, 72.7],
+            [67.6, 69.4, 66.5, 96.3],
+        ),
+        (
+            "walker2d-medium",
+            "walker2d-like-medium-v0",
+            [69.9, 0.0, 63.7, 80.7],
+            [74.0, 83.0, 67.1, 88.8],
+        ),
+        (
+            "halfcheetah-medium-replay",
+            "halfcheetah-like-medium-replay-v0",
+            [33.0, 7.8, 32.8, 42.5],
+            [36.6, 45.5, 35.6, 48.9],
+        ),
+        (
+            "hopper-medium-replay",
+            "hopper-like-medium-replay-v0",
+            [50.8, 7.7, 38.7, 94.2],
+            [82.7, 95.0, 52.1, 102.0],
+        ),
+        (
+            "walker2d-medium-replay",
+            "walker2d-like-medium-replay-v0",
+            [51.6, 3.2, 29.6, 78.5],
+            [66.6, 77.2, 58.2, 98.5],
+        ),
+    ];
+    let columns: [(&str, &str, &[&str]); 4] = [
+        ("DT", "dt", &[]),
+        ("CQL", "cql", &[]),
+        ("QDT", "qdt", &[]),
+        ("QT", "qt", &[]),
+    ];
+    let mut rows: Vec<(String, String, [Option<f64>; 4])> = Vec::new();
+    for (label, dataset, delayed, dense) in paper {
+        rows.push((
+            format!("{label} delayed"),
+            format!("{dataset}-delayed"),
+            delayed.map(Some),
+        ));
+        rows.push((
+            format!("{label} dense"),
+            dataset.to_string(),
+            dense.map(Some),
+        ));
+    }
+    let rows: Vec<(&str, &str, [Option<f64>; 4])> = rows
+        .iter()
+        .map(|(r, d, p)| (r.as_str(), d.as_str(), *p))
+        .collect();
+    grid(
+        "sparse-reward",
+        "Table 5: delayed (sparse) vs dense reward on the locomotion bodies",
+        &rows,
+        &columns,
+    )
+}
+
+/// Table 10: η on walker2d-like medium-replay, dense and delayed.
+fn eta() -> Table {
+    let etas = ["0.01", "0.1", "1", "2", "3"];
+    let paper = [
+        (
+            "dense",
+            "walker2d-like-medium-replay-v0",
+            [88.0, 89.2, 95.4, 98.5, 98.4],
+        ),
+        (
+            "delayed",
+            "walker2d-like-medium-replay-v0-delayed",
+            [78.5, 72.3, 7.0, 8.5, 10.6],
+        ),
+    ];
+    let mut cells = Vec::new();
+    for (row, dataset, numbers) in paper {
+        for (eta, number) in etas.iter().zip(numbers) {
+            cells.push(Cell {
+                row: row.to_string(),
+                column: format!("η {eta}"),
+                dataset: dataset.to_string(),
+                method: "qt".to_string(),
+                args: plain(&["--eta", eta]),
+                paper: Some(number),
+            });
+        }
+    }
+    Table {
+        name: "eta",
+        title: "Table 10: η on walker2d-like medium-replay",
+        rows: paper.iter().map(|p| p.0.to_string()).collect(),
+        columns: etas.iter().map(|e| format!("η {e}")).collect(),
+        cells,
+    }
+}
+
+/// Figure 3: context length K, DT and QT, on walker2d-like medium-replay.
+fn horizon() -> Table {
+    let ks = ["10", "20", "40", "80"];
+    let mut cells = Vec::new();
+    for method in ["dt", "qt"] {
+        for k in ks {
+            cells.push(Cell {
+                row: method.to_uppercase(),
+                column: format!("K {k}"),
+                dataset: "walker2d-like-medium-replay-v0".to_string(),
+                method: method.to_string(),
+                args: plain(&["--context", k]),
+                paper: None,
+            });
+        }
+    }
+    Table {
+        name: "horizon",
+        title: "Figure 3: context length K on walker2d-like medium-replay",
+        rows: vec!["DT".into(), "QT".into()],
+        columns: ks.iter().map(|k| format!("K {k}")).collect(),
+        cells,
+    }
+}
+
+/// D4RL's walker2d expert return, which the paper's fixed RTGs (1000…5000) are relative to.
+const D4RL_WALKER2D_EXPERT: f64 = 4592.3;
+
+/// Table 13: fixed RTG targets vs inference with Q. QT* trains with Q and acts on one RTG;
+/// DT is the plain CTP; the last column chooses among the RTG candidates with Q (QT*'s is full
+/// QT, DT's the CTP with a critic trained beside it but not in its loss).
+fn rtg() -> Table {
+    let dataset = "walker2d-like-medium-replay-v0";
+    let targets = [1000.0, 2000.0, 3000.0, 4000.0, 5000.0];
+    let paper_qt = [51.0, 68.6, 95.3, 96.3, 97.2, 98.5];
+    let paper_dt = [32.4, 58.8, 75.7, 79.4, 77.0, 87.6];
+    let mut columns: Vec<String> = targets.iter().map(|t| format!("RTG {t}")).collect();
+    columns.push("infer with Q".to_string());
+    let mut cells = Vec::new();
+    for (row, paper) in [("QT*", paper_qt), ("DT", paper_dt)] {
+        for (i, target) in targets.iter().enumerate() {
+            let mut args = match row {
+                "QT*" => plain(&["--no-infer-q"]),
+                _ => plain(&["--no-train-q", "--no-infer-q"]),
+            };
+            args.push(Arg::RtgFraction(target / D4RL_WALKER2D_EXPERT));
+            cells.push(Cell {
+                row: row.to_string(),
+                column: columns[i].clone(),
+                dataset: dataset.to_string(),
+                method: "qt".to_string(),
+                args,
+                paper: Some(paper[i]),
+            });
+        }
+        cells.push(Cell {
+            row: row.to_string(),
+            column: "infer with Q".to_string(),
+            dataset: dataset.to_string(),
+            method: "qt".to_string(),
+            args: if row == "QT*" {
+                Vec::new()
+            } else {
+                plain(&["--no-train-q"])
+            },
+            paper: Some(paper[5]),
+        });
+    }
+    Table {
+        name: "rtg",
+        title: "Table 13: fixed RTG targets vs inference with Q (walker2d-like medium-replay)",
+        rows: vec!["QT*".into(), "DT".into()],
+        columns,
+        cells,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_table_has_one_cell_per_row_and_column_with_unique_slugs() {
+        for name in TABLE_NAMES {
+            let t = table(name).unwrap();
+            assert_eq!(t.cells.len(), t.rows.len() * t.columns.len(), "{name}");
+            for row in &t.rows {
+                for column in &t.columns {
+                    assert!(t.cell(row, column).is_some(), "{name}: {row} × {column}");
+                }
+            }
+            let mut slugs: Vec<String> = t.cells.iter().map(Cell::slug).collect();
+            slugs.sort();
+            slugs.dedup();
+            assert_eq!(slugs.len(), t.cells.len(), "{name}");
+        }
+        assert!(table("nope").unwrap_err().contains("stitching"));
+    }
+
+    #[test]
+    fn the_stitching_table_carries_the_papers_numbers() {
+        let t = table("stitching").unwrap();
+        assert_eq!(t.cells.len(), 32);
+        let qt = t.cell("medium", "QT").unwrap();
+        assert_eq!(qt.dataset, "maze2d-medium-v1");
+        assert_eq!(qt.paper, Some(172.0));
+        assert_eq!(t.cell("umaze-dense", "DT").unwrap().paper, Some(-6.8));
+        let t = table("sparse-reward").unwrap();
+        let cell = t.cell("walker2d-medium-replay delayed", "CQL").unwrap();
+        assert_eq!(cell.dataset, "walker2d-like-medium-replay-v0-delayed");
+        assert_eq!(cell.paper, Some(3.2));
+    }
+}

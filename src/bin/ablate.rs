@@ -1,0 +1,445 @@
+//! `ablate`: the paper's ablation tables in one command — datasets collected on demand, each
+//! (cell, seed) trained and evaluated by `train`, results written atomically per run, a
+//! report in Markdown, CSV and SVG.
+
+use std::collections::VecDeque;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+use clap::Parser;
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use qtbench::ablate::report::{self, RunRecord};
+use qtbench::ablate::{self as plan, Preset, Run, Table, PRESET_NAMES, TABLE_NAMES};
+use qtbench_datasets::format::write_atomic;
+
+/// Run one of the paper's ablation tables (or `list` them, or `report` one).
+///
+/// `ablate stitching` collects the datasets the table needs (under <data>/<preset>/), trains
+/// and evaluates every (cell, seed) with `train` (resumable: a rerun skips finished runs and
+/// resumes a half-done one from its checkpoint), writes one JSON file per finished run under
+/// <results>/<table>/<preset>/, then the report (report.md, report.csv, report.svg) beside
+/// them.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about)]
+struct Args {
+    /// A table (stitching, sparse-reward, eta, horizon, rtg), `list`, or `report`.
+    #[arg(value_name = "TABLE | list | report")]
+    what: String,
+    /// With `report` (and `list`): the table.
+    table: Option<String>,
+    /// smoke (a table in about a minute, for tests), quick (2 CPU cores) or paper.
+    #[arg(long, default_value = "quick")]
+    preset: String,
+    /// Override a preset field, FIELD=VALUE with VALUE in JSON (e.g. `--set steps=1000`,
+    /// `--set seeds=[0,1]`); the fields are those `list` prints. Repeatable.
+    #[arg(long = "set", value_name = "FIELD=VALUE")]
+    overrides: Vec<String>,
+    /// Run only shard i of N (1-based) of the table's (cell, seed) runs; shards 1..N cover
+    /// every run exactly once, so any scheduler can spread a table.
+    #[arg(long, value_name = "i/N")]
+    shard: Option<String>,
+    /// Runs side by side, each on cores/J threads [default: 1].
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
+    #[arg(long, default_value = "results")]
+    results: PathBuf,
+    #[arg(long, default_value = "data")]
+    data: PathBuf,
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    let preset = plan::preset(&args.preset)
+        .map_err(|e| anyhow!(e))?
+        .with_overrides(&args.overrides)
+        .map_err(|e| anyhow!(e))?;
+    match args.what.as_str() {
+        "list" => list(&args.results, args.table.as_deref(), &preset),
+        "report" => {
+            let name = args.table.as_deref().ok_or_else(|| {
+                anyhow!("`ablate report` needs a table: {}", TABLE_NAMES.join(", "))
+            })?;
+            let table = plan::table(name).map_err(|e| anyhow!(e))?;
+            write_report(&args.results, &table, &preset)
+        }
+        name => {
+            let table = plan::table(name).map_err(|e| anyhow!(e))?;
+            run_table(&args, &table, &preset)?;
+            write_report(&args.results, &table, &preset)
+        }
+    }
+}
+
+/// Steps per second of one run of `method` at `network`, from this table's finished runs when
+/// there are some, else as measured on this 2-core machine on 2026-12-15 (small network, one
+/// job: QT ≈ 15, DT and BC ≈ 28 steps/s on maze2d-medium; CQL ≈ 130; paper network ≈ 8× slower).
+fn steps_per_second(method: &str, network: &str, records: &[RunRecord]) -> f64 {
+    let measured: Vec<f64> = records
+        .iter()
+        .filter(|r| r.method == method && r.preset.network == network && r.wall_seconds > 0.0)
+        .map(|r| r.preset.steps as f64 / r.wall_seconds)
+        .collect();
+    if !measured.is_empty() {
+        return measured.iter().sum::<f64>() / measured.len() as f64;
+    }
+    let small = match method {
+        "qt" => 15.0,
+        "cql" => 130.0,
+        // QDT: its DT plus its (shared) CQL stage.
+        "qdt" => 1.0 / (1.0 / 28.0 + 1.0 / 130.0),
+        _ => 28.0,
+    };
+    if network == "paper" {
+        small / 8.0
+    } else {
+        small
+    }
+}
+
+fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Result<()> {
+    println!("preset {}: {}", preset.name, serde_json::to_string(preset)?);
+    println!("presets: {}", PRESET_NAMES.join(", "));
+    for name in TABLE_NAMES {
+        if only.is_some_and(|o| o != name) {
+            continue;
+        }
+        let table = plan::table(name).map_err(|e| anyhow!(e))?;
+        let runs = plan::plan(&table, preset);
+        let records = report::read_records(&plan::table_dir(results, &table, preset))
+            .map_err(|e| anyhow!(e))?;
+        let seconds: f64 = runs
+            .iter()
+            .map(|r| {
+                let cell = &table.cells[r.cell];
+                preset.steps as f64 / steps_per_second(&cell.method, &preset.network, &records)
+            })
+            .sum();
+        println!(
+            "\n{name}: {}\n  {} rows × {} columns = {} cells, {} runs at this preset ({} finished), about {:.1} h on one job",
+            table.title,
+            table.rows.len(),
+            table.columns.len(),
+            table.cells.len(),
+            runs.len(),
+            records.len(),
+            seconds / 3600.0
+        );
+        println!("  datasets: {}", table.datasets().join(", "));
+        for cell in &table.cells {
+            let args: Vec<String> = cell
+                .args
+                .iter()
+                .map(|a| match a {
+                    plan::Arg::Plain(s) => s.clone(),
+                    plan::Arg::RtgFraction(f) => format!("rtg_targets=[{f:.3} × expert]"),
+                })
+                .collect();
+            println!(
+                "  {:<32} {:<14} {} --method {} {}",
+                cell.row,
+                cell.column,
+                cell.dataset,
+                cell.method,
+                args.join(" ")
+            );
+        }
+    }
+    Ok(())
+}
+
+/// A sibling binary of this one (`collect`, `train`).
+fn sibling(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe()?;
+    let path = exe.with_file_name(format!("{name}{}", std::env::consts::EXE_SUFFIX));
+    if !path.exists() {
+        bail!(
+            "{} not found beside {}; build it (cargo build --release --bins)",
+            path.display(),
+            exe.display()
+        );
+    }
+    Ok(path)
+}
+
+/// Collects `dataset` at `preset` unless it is already there; returns its manifest.
+fn ensure_dataset(
+    data: &Path,
+    preset: &Preset,
+    dataset: &str,
+) -> Result<qtbench_datasets::Manifest> {
+    let dir = plan::dataset_dir(data, preset, dataset);
+    if !dir.join("manifest.json").exists() {
+        eprintln!("collecting {dataset} into {}", dir.display());
+        let mut cmd = Command::new(sibling("collect")?);
+        cmd.arg(dataset).arg("--out").arg(&dir);
+        if let Some(n) = preset.transitions(dataset) {
+            cmd.args(["--steps", &n.to_string()]);
+        }
+        let status = cmd.status().context("running collect")?;
+        if !status.success() {
+            bail!("collect {dataset} failed ({status})");
+        }
+    }
+    let loaded = qtbench_datasets::load(&dir)
+        .with_context(|| format!("loading {} (delete it to collect it again)", dir.display()))?;
+    Ok(loaded.manifest)
+}
+
+fn git_revision() -> String {
+    let run = |args: &[&str]| {
+        Command::new("git")
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    match run(&["rev-parse", "HEAD"]) {
+        Some(rev) => {
+            let dirty = run(&["status", "--porcelain", "--untracked-files=no"])
+                .is_some_and(|s| !s.is_empty());
+            if dirty {
+                format!("{rev}-dirty")
+            } else {
+                rev
+            }
+        }
+        None => "unknown".into(),
+    }
+}
+
+/// Steps done so far by the `train` run writing `log`, from its last line.
+fn steps_done(log: &Path) -> Option<u64> {
+    let text = fs::read_to_string(log).ok()?;
+    text.lines().rev().find_map(|line| {
+        let v: serde_json::Value = serde_json::from_str(line).ok()?;
+        v["metrics"]["step"].as_u64().map(|s| s + 1)
+    })
+}
+
+struct Job<'a> {
+    table: &'a Table,
+    preset: &'a Preset,
+    run: Run,
+    manifest: qtbench_datasets::Manifest,
+    dataset_dir: PathBuf,
+}
+
+fn run_table(args: &Args, table: &Table, preset: &Preset) -> Result<()> {
+    let dir = plan::table_dir(&args.results, table, preset);
+    let runs_dir = dir.join("runs");
+    fs::create_dir_all(&runs_dir).with_context(|| format!("creating {}", runs_dir.display()))?;
+    let mut runs = plan::plan(table, preset);
+    let total_planned = runs.len();
+    if let Some(shard) = &args.shard {
+        let (i, n) = plan::parse_shard(shard).map_err(|e| anyhow!(e))?;
+        runs = plan::shard(runs, i, n);
+    }
+    let pending: Vec<Run> = runs
+        .iter()
+        .filter(|r| {
+            let path = dir.join(format!("{}.json", r.stem(table)));
+            fs::read(&path)
+                .ok()
+                .and_then(|b| serde_json::from_slice::<RunRecord>(&b).ok())
+                .is_none()
+        })
+        .cloned()
+        .collect();
+    eprintln!(
+        "{}: {} runs planned at preset {}, {} in this shard, {} to do",
+        table.name,
+        total_planned,
+        preset.name,
+        runs.len(),
+        pending.len()
+    );
+    // Datasets first (collection is itself parallel), in the table's order.
+    let mut manifests = std::collections::HashMap::new();
+    for run in &pending {
+        let dataset = &table.cells[run.cell].dataset;
+        if !manifests.contains_key(dataset) {
+            manifests.insert(
+                dataset.clone(),
+                ensure_dataset(&args.data, preset, dataset)?,
+            );
+        }
+    }
+    let jobs: VecDeque<Job> = pending
+        .into_iter()
+        .map(|run| {
+            let dataset = &table.cells[run.cell].dataset;
+            Job {
+                table,
+                preset,
+                manifest: manifests[dataset].clone(),
+                dataset_dir: plan::dataset_dir(&args.data, preset, dataset),
+                run,
+            }
+        })
+        .collect();
+    let count = jobs.len();
+    let queue = Mutex::new(jobs);
+    let bars = MultiProgress::new();
+    let overall = bars.add(ProgressBar::new(count as u64));
+    overall.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} runs, eta {eta} {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    overall.set_prefix(format!("{} ({})", table.name, preset.name));
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let jobs = args.jobs.max(1);
+    let threads = (cores / jobs).max(1);
+    let revision = git_revision();
+    let cache = args.results.join("cache");
+    let failures = Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            scope.spawn(|| loop {
+                let Some(job) = queue.lock().expect("queue").pop_front() else {
+                    break;
+                };
+                let stem = job.run.stem(job.table);
+                let bar = bars.insert_before(&overall, ProgressBar::new(job.preset.steps as u64));
+                bar.set_style(
+                    ProgressStyle::with_template("  {prefix:40} [{bar:20}] {pos}/{len} {per_sec}")
+                        .expect("valid template")
+                        .progress_chars("=> "),
+                );
+                bar.set_prefix(stem.clone());
+                let result = execute(&job, &dir, &runs_dir, &cache, threads, &revision, &bar);
+                bar.finish_and_clear();
+                bars.remove(&bar);
+                match result {
+                    Ok(score) => overall.set_message(format!("{stem}: last {score:.1}")),
+                    Err(e) => failures
+                        .lock()
+                        .expect("failures")
+                        .push(format!("{stem}: {e:#}")),
+                }
+                overall.inc(1);
+            });
+        }
+    });
+    overall.finish();
+    let failures = failures.into_inner().expect("failures");
+    if !failures.is_empty() {
+        bail!(
+            "{} runs failed (their logs are under {}):\n{}",
+            failures.len(),
+            runs_dir.display(),
+            failures.join("\n")
+        );
+    }
+    Ok(())
+}
+
+/// Trains one (cell, seed) with `train` and writes its record; returns its last score.
+fn execute(
+    job: &Job,
+    dir: &Path,
+    runs_dir: &Path,
+    cache: &Path,
+    threads: usize,
+    revision: &str,
+    bar: &ProgressBar,
+) -> Result<f64> {
+    let cell = &job.table.cells[job.run.cell];
+    let stem = job.run.stem(job.table);
+    let out = runs_dir.join(&stem);
+    fs::create_dir_all(&out)?;
+    let args = plan::train_args(
+        cell,
+        job.run.seed,
+        job.preset,
+        &job.dataset_dir,
+        &out,
+        cache,
+        job.manifest.reference_scores.expert,
+    );
+    let log = fs::File::create(out.join("train.log"))?;
+    let start = Instant::now();
+    let mut child = Command::new(sibling("train")?)
+        .args(&args)
+        .env("RAYON_NUM_THREADS", threads.to_string())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .stdin(Stdio::null())
+        .spawn()
+        .context("starting train")?;
+    let status = loop {
+        if let Some(status) = child.try_wait()? {
+            break status;
+        }
+        if let Some(done) = steps_done(&out.join("log.jsonl")) {
+            bar.set_position(done.min(job.preset.steps as u64));
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    };
+    if !status.success() {
+        let log = fs::read_to_string(out.join("train.log")).unwrap_or_default();
+        let tail: Vec<&str> = log.lines().rev().take(5).collect();
+        bail!(
+            "train {} failed ({status}): {}",
+            args.join(" "),
+            tail.into_iter().rev().collect::<Vec<_>>().join(" | ")
+        );
+    }
+    let train_result: serde_json::Value =
+        serde_json::from_slice(&fs::read(out.join("result.json"))?)?;
+    let score = |key: &str| {
+        train_result["summary"][key][1]["mean_normalized"]
+            .as_f64()
+            .ok_or_else(|| anyhow!("train's result.json has no {key} evaluation"))
+    };
+    let record = RunRecord {
+        table: job.table.name.to_string(),
+        row: cell.row.clone(),
+        column: cell.column.clone(),
+        method: cell.method.clone(),
+        dataset: cell.dataset.clone(),
+        dataset_sha256: job.manifest.sha256.clone(),
+        seed: job.run.seed,
+        preset: job.preset.clone(),
+        git_revision: revision.to_string(),
+        last: score("last")?,
+        best: score("best")?,
+        // Training and evaluation of this process (a resumed run counts only its own part).
+        wall_seconds: train_result["summary"]["train_seconds"]
+            .as_f64()
+            .unwrap_or_else(|| start.elapsed().as_secs_f64()),
+        train_result,
+    };
+    write_atomic(
+        &dir.join(format!("{stem}.json")),
+        &serde_json::to_vec_pretty(&record)?,
+    )?;
+    Ok(record.last)
+}
+
+fn write_report(results: &Path, table: &Table, preset: &Preset) -> Result<()> {
+    let dir = plan::table_dir(results, table, preset);
+    let records = report::read_records(&dir).map_err(|e| anyhow!(e))?;
+    fs::create_dir_all(&dir)?;
+    let md = report::markdown(table, preset, &records);
+    write_atomic(&dir.join("report.md"), md.as_bytes())?;
+    write_atomic(
+        &dir.join("report.csv"),
+        report::csv(table, preset, &records).as_bytes(),
+    )?;
+    let svg = report::svg(table, preset, &records).map_err(|e| anyhow!(e))?;
+    write_atomic(&dir.join("report.svg"), svg.as_bytes())?;
+    println!("{md}");
+    println!(
+        "-> {}",
+        ["report.md", "report.csv", "report.svg"]
+            .map(|f| dir.join(f).display().to_string())
+            .join(", ")
+    );
+    Ok(())
+}

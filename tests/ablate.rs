@@ -1,0 +1,125 @@
+//! `ablate` end to end at the smoke preset: a whole table with every cell filled and a
+//! picture, and a run killed mid-way that completes on a rerun without redoing finished runs.
+
+use std::collections::BTreeMap;
+use std::os::unix::process::CommandExt;
+use std::path::Path;
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+fn ablate(results: &Path, data: &Path) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_ablate"));
+    cmd.args(["stitching", "--preset", "smoke", "--results"])
+        .arg(results)
+        .arg("--data")
+        .arg(data);
+    cmd
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// The finished runs' record files and their contents.
+fn records(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    std::fs::read_dir(dir)
+        .map(|entries| {
+            entries
+                .filter_map(|e| e.ok())
+                .map(|e| e.path())
+                .filter(|p| p.extension().is_some_and(|x| x == "json"))
+                .map(|p| {
+                    (
+                        p.file_name().unwrap().to_string_lossy().into_owned(),
+                        std::fs::read(&p).unwrap(),
+                    )
+                })
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+#[test]
+fn the_smoke_stitching_table_fills_every_cell_and_draws_its_picture() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (results, data) = (tmp.path().join("results"), tmp.path().join("data"));
+    let out = ablate(&results, &data).output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let dir = results.join("stitching/smoke");
+    assert_eq!(records(&dir).len(), 32, "one record per (cell, seed)");
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(md.contains("missing cells: 0 of 32"), "{md}");
+    for method in ["CQL", "DT", "QDT", "QT"] {
+        assert!(md.contains(method));
+    }
+    assert!(
+        md.contains("(paper 172.0)"),
+        "the paper's numbers sit beside ours"
+    );
+    let csv = std::fs::read_to_string(dir.join("report.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 33);
+    assert!(csv
+        .lines()
+        .skip(1)
+        .all(|l| l.split(',').nth(5).is_some_and(|v| !v.is_empty())));
+    let svg = std::fs::read_to_string(dir.join("report.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("<rect") && svg.contains("maze2d"));
+    // A record carries what the run was: its config, dataset checksum, revision and curve.
+    let record: serde_json::Value =
+        serde_json::from_slice(&records(&dir)["medium--QT-s0.json"]).unwrap();
+    assert_eq!(record["method"], "qt");
+    assert_eq!(record["dataset_sha256"].as_str().unwrap().len(), 64);
+    assert!(record["train_result"]["summary"]["evaluations"].is_array());
+    assert!(record["git_revision"].is_string());
+
+    // Running again finds everything finished and only rewrites the report.
+    let before = records(&dir);
+    let again = ablate(&results, &data).output().unwrap();
+    assert!(again.status.success(), "{}", stderr(&again));
+    assert!(stderr(&again).contains("0 to do"), "{}", stderr(&again));
+    assert_eq!(records(&dir), before);
+}
+
+#[test]
+fn a_table_killed_mid_way_completes_on_a_rerun_without_redoing_finished_runs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (results, data) = (tmp.path().join("results"), tmp.path().join("data"));
+    let dir = results.join("stitching/smoke");
+    // Its own process group, so the kill takes the `train` it is running too.
+    let mut child = ablate(&results, &data)
+        .process_group(0)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while records(&dir).len() < 6 {
+        assert!(start.elapsed() < Duration::from_secs(300), "no progress");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let status = Command::new("kill")
+        .args(["-KILL", "--", &format!("-{}", child.id())])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    child.wait().unwrap();
+    let finished = records(&dir);
+    assert!(finished.len() < 32, "killed before the end");
+    // Every record on disk is whole.
+    for bytes in finished.values() {
+        serde_json::from_slice::<serde_json::Value>(bytes).unwrap();
+    }
+
+    let out = ablate(&results, &data).output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stderr(&out);
+    assert!(
+        text.contains(&format!("{} to do", 32 - finished.len())),
+        "{text}"
+    );
+    let all = records(&dir);
+    assert_eq!(all.len(), 32);
+    for (name, bytes) in &finished {
+        assert_eq!(&all[name], bytes, "{name} was redone");
+    }
+}
