@@ -99,9 +99,15 @@ fn a_collect_killed_mid_write_leaves_nothing_that_loads() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    let partial = out.join("data.npz.partial");
+    // write_atomic's temporary file: `.data.npz.<random>.partial`.
+    let writing = || {
+        std::fs::read_dir(&out).unwrap().any(|e| {
+            let name = e.unwrap().file_name().to_string_lossy().into_owned();
+            name.starts_with(".data.npz.") && name.ends_with(".partial")
+        })
+    };
     loop {
-        if partial.exists() {
+        if writing() {
             child.kill().unwrap();
             break;
         }

@@ -42,9 +42,11 @@ struct Args {
     /// every run exactly once, so any scheduler can spread a table.
     #[arg(long, value_name = "i/N")]
     shard: Option<String>,
-    /// Runs side by side, each on cores/J threads [default: 1].
-    #[arg(long, default_value_t = 1)]
-    jobs: usize,
+    /// Runs side by side, each on cores/J threads [default: the core count, one thread each:
+    /// on this 2-core machine two 1-thread runs (QT and DT, 1000 steps on maze2d-medium) took
+    /// 48.6 s and 62.5 s side by side against 74.6 s and 70.7 s one after the other on 2 threads].
+    #[arg(long)]
+    jobs: Option<usize>,
     #[arg(long, default_value = "results")]
     results: PathBuf,
     #[arg(long, default_value = "data")]
@@ -151,16 +153,33 @@ fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Result<()> {
     Ok(())
 }
 
-/// A sibling binary of this one (`collect`, `train`).
+/// A sibling binary of this one (`collect`, `train`). Under `cargo run --bin ablate`, which
+/// builds only this binary, the siblings are built on first use with the same cargo, profile
+/// and target directory.
 fn sibling(name: &str) -> Result<PathBuf> {
     let exe = std::env::current_exe()?;
     let path = exe.with_file_name(format!("{name}{}", std::env::consts::EXE_SUFFIX));
-    if !path.exists() {
+    if path.exists() {
+        return Ok(path);
+    }
+    let Ok(cargo) = std::env::var("CARGO") else {
         bail!(
             "{} not found beside {}; build it (cargo build --release --bins)",
             path.display(),
             exe.display()
         );
+    };
+    eprintln!("building collect and train beside ablate");
+    let mut build = Command::new(cargo);
+    build
+        .args(["build", "--bin", "collect", "--bin", "train"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"));
+    if !cfg!(debug_assertions) {
+        build.arg("--release");
+    }
+    let status = build.status().context("running cargo build")?;
+    if !status.success() || !path.exists() {
+        bail!("building {name} failed ({status})");
     }
     Ok(path)
 }
@@ -293,7 +312,7 @@ fn run_table(args: &Args, table: &Table, preset: &Preset) -> Result<()> {
     );
     overall.set_prefix(format!("{} ({})", table.name, preset.name));
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let jobs = args.jobs.max(1);
+    let jobs = args.jobs.unwrap_or(cores).max(1);
     let threads = (cores / jobs).max(1);
     let revision = git_revision();
     let cache = args.results.join("cache");

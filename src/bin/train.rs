@@ -383,6 +383,7 @@ const QDT_VALUE_SAMPLES: usize = 10;
 struct StepReport {
     metrics: serde_json::Value,
     message: String,
+    #[cfg_attr(not(feature = "rerun"), allow(dead_code))]
     scalars: Vec<(&'static str, f64)>,
 }
 
@@ -390,6 +391,7 @@ struct StepReport {
 struct Diagnostic {
     line: String,
     record: serde_json::Value,
+    #[cfg_attr(not(feature = "rerun"), allow(dead_code))]
     scalars: Vec<(&'static str, f64)>,
 }
 
@@ -701,8 +703,11 @@ fn drive(
         None => None,
     };
     #[cfg(not(feature = "rerun"))]
-    if plan.record.is_some() {
-        bail!("this build has no rerun support; rebuild with the default `rerun` feature");
+    {
+        let _ = manifest;
+        if plan.record.is_some() {
+            bail!("this build has no rerun support; rebuild with the default `rerun` feature");
+        }
     }
 
     let bar = ProgressBar::new(plan.steps as u64).with_style(
@@ -883,6 +888,18 @@ fn cql_stage(
         .join("cql")
         .join(format!("{}-{key}-s{}", manifest.dataset, config.seed));
     fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    // One process trains a stage at a time (e.g. `ablate --jobs 2` starting a QDT cell while
+    // its CQL cell still trains); the others wait here, then reuse it. The OS releases the
+    // lock when its holder dies.
+    let lock_path = dir.join("lock");
+    let lock = fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock_path)
+        .with_context(|| format!("opening {}", lock_path.display()))?;
+    lock.lock()
+        .with_context(|| format!("locking {}", lock_path.display()))?;
     let result_path = dir.join("result.json");
     if result_path.exists() && !restart {
         let result: serde_json::Value = serde_json::from_slice(&fs::read(&result_path)?)
