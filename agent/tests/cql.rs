@@ -320,3 +320,49 @@ fn config_k2() -> SamplerConfig {
         timeouts_are_terminal: false,
     }
 }
+
+#[test]
+fn cql_checkpoints_round_trip_and_resume_exactly() {
+    let device = Device::flex();
+    let data = chain(5, 4);
+    let sampler = TransitionSampler::new(&data, false);
+    let config = small(4).with_lagrange(true).with_target_action_gap(2.0);
+    let batches: Vec<TransitionBatch> = {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        (0..4).map(|_| sampler.sample(&mut rng, 16)).collect()
+    };
+    let mut straight = CqlTrainer::new(config.clone(), 1, 1, &device);
+    let through: Vec<_> = batches.iter().map(|b| straight.train_step(b)).collect();
+
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("checkpoint");
+    let mut first = CqlTrainer::new(config.clone(), 1, 1, &device);
+    for b in &batches[..2] {
+        first.train_step(b);
+    }
+    qtbench_agent::checkpoint::save_cql(&first, &"extra", &dir).unwrap();
+    let (mut resumed, extra): (CqlTrainer, String) =
+        qtbench_agent::checkpoint::load_cql(&config, 1, 1, &device, &dir).unwrap();
+    assert_eq!(extra, "extra");
+    assert_eq!(resumed.step, 2);
+    assert_eq!(resumed.log_alpha_prime.get(), first.log_alpha_prime.get());
+    let after: Vec<_> = batches[2..].iter().map(|b| resumed.train_step(b)).collect();
+    assert_eq!(
+        after,
+        through[2..].to_vec(),
+        "resumed steps repeat the uninterrupted run"
+    );
+    assert_eq!(flat(&resumed.critic_target), flat(&straight.critic_target));
+
+    // Another configuration refuses the checkpoint.
+    let err = qtbench_agent::checkpoint::load_cql::<String>(
+        &config.with_cql_alpha(5.0),
+        1,
+        1,
+        &device,
+        &dir,
+    )
+    .err()
+    .unwrap();
+    assert!(err.to_string().contains("different configuration"), "{err}");
+}

@@ -47,6 +47,10 @@ struct Args {
     /// 48.6 s and 62.5 s side by side against 74.6 s and 70.7 s one after the other on 2 threads].
     #[arg(long)]
     jobs: Option<usize>,
+    /// Collect the datasets the table needs, then stop (before spreading a table over
+    /// shards, which would otherwise race to collect the same dataset).
+    #[arg(long)]
+    collect_only: bool,
     #[arg(long, default_value = "results")]
     results: PathBuf,
     #[arg(long, default_value = "data")]
@@ -71,6 +75,9 @@ fn main() -> Result<()> {
         name => {
             let table = plan::table(name).map_err(|e| anyhow!(e))?;
             run_table(&args, &table, &preset)?;
+            if args.collect_only {
+                return Ok(());
+            }
             write_report(&args.results, &table, &preset)
         }
     }
@@ -287,6 +294,14 @@ fn run_table(args: &Args, table: &Table, preset: &Preset) -> Result<()> {
                 ensure_dataset(&args.data, preset, dataset)?,
             );
         }
+    }
+    if args.collect_only {
+        for dataset in table.datasets() {
+            if !manifests.contains_key(&dataset) {
+                ensure_dataset(&args.data, preset, &dataset)?;
+            }
+        }
+        return Ok(());
     }
     let jobs: VecDeque<Job> = pending
         .into_iter()
