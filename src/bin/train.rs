@@ -982,6 +982,24 @@ fn relabelled_returns(stage: &Path, dataset: &Dataset, config: &CqlConfig) -> Re
     Ok(rtg)
 }
 
+/// How many relabelled returns-to-go exceed the true ones, and by how much on average.
+fn raised_returns(dataset: &Dataset, relabelled: &[f32]) -> (usize, f64) {
+    let rewards = &dataset.transitions.rewards;
+    let (mut count, mut total) = (0usize, 0.0f64);
+    for range in dataset.trajectories() {
+        let mut true_rtg = 0.0f64;
+        for t in range.rev() {
+            true_rtg += rewards[t] as f64;
+            let raise = relabelled[t] as f64 - true_rtg;
+            if raise > 1e-3 * (1.0 + true_rtg.abs()) {
+                count += 1;
+                total += raise;
+            }
+        }
+    }
+    (count, if count > 0 { total / count as f64 } else { 0.0 })
+}
+
 fn print_result(
     manifest: &Manifest,
     method: Algorithm,
@@ -1047,7 +1065,19 @@ fn run(args: Args) -> Result<()> {
         let cql = cql_config_from(&args, &manifest, args.cql_steps.or(args.steps))?;
         let (stage, _) = cql_stage(&args, &dataset, &cql, None, false)?;
         let rtg = relabelled_returns(&stage, &dataset, &cql)?;
-        let extra = serde_json::json!({ "cql_stage": { "dir": stage, "config": cql } });
+        let raised = raised_returns(&dataset, &rtg);
+        eprintln!(
+            "QDT: the CQL value raised {} of {} returns-to-go (mean raise of those {:.2})",
+            raised.0,
+            rtg.len(),
+            raised.1
+        );
+        let extra = serde_json::json!({ "cql_stage": {
+            "dir": stage,
+            "config": cql,
+            "raised_returns": raised.0,
+            "mean_raise": raised.1,
+        } });
         (Some(rtg), extra)
     } else {
         (None, serde_json::json!({}))
