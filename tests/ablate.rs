@@ -72,12 +72,45 @@ fn the_smoke_stitching_table_fills_every_cell_and_draws_its_picture() {
     assert!(record["train_result"]["summary"]["evaluations"].is_array());
     assert!(record["git_revision"].is_string());
 
-    // Running again finds everything finished and only rewrites the report.
+    // Running again finds everything finished and only rewrites the report (and, asked, the
+    // table's recording).
     let before = records(&dir);
-    let again = ablate(&results, &data).output().unwrap();
+    let rrd = tmp.path().join("stitching.rrd");
+    let again = ablate(&results, &data)
+        .arg("--record")
+        .arg(&rrd)
+        .output()
+        .unwrap();
     assert!(again.status.success(), "{}", stderr(&again));
     assert!(stderr(&again).contains("0 to do"), "{}", stderr(&again));
     assert_eq!(records(&dir), before);
+    #[cfg(feature = "rerun")]
+    {
+        let entities = recorded_entities(&rrd);
+        for path in [
+            "/stitching/medium/maze/walls",
+            "/stitching/medium/QT/s0/eval/normalized_score",
+            "/stitching/medium/QT/s0/train/bc_loss",
+            "/stitching/medium/CQL/s0/train/cql_qf1_diff",
+            "/stitching/medium/QT/s0/last_eval/paths",
+        ] {
+            assert!(entities.contains(path), "{path} missing from {entities:?}");
+        }
+    }
+}
+
+/// Entity paths in an `.rrd` file.
+#[cfg(feature = "rerun")]
+fn recorded_entities(rrd: &Path) -> std::collections::BTreeSet<String> {
+    let reader = std::io::BufReader::new(std::fs::File::open(rrd).unwrap());
+    let mut entities = std::collections::BTreeSet::new();
+    for msg in rerun::external::re_log_encoding::DecoderApp::decode_eager(reader).unwrap() {
+        if let rerun::log::LogMsg::ArrowMsg(_, arrow) = &msg.expect("every message decodes") {
+            let chunk = rerun::log::Chunk::from_arrow_msg(arrow).unwrap();
+            entities.insert(chunk.entity_path().to_string());
+        }
+    }
+    entities
 }
 
 #[test]

@@ -704,7 +704,6 @@ fn drive(
     };
     #[cfg(not(feature = "rerun"))]
     {
-        let _ = manifest;
         if plan.record.is_some() {
             bail!("this build has no rerun support; rebuild with the default `rerun` feature");
         }
@@ -781,6 +780,19 @@ fn drive(
                         .collect();
                     rec.log("eval/trajectories", &rerun::LineStrips3D::new(strips))?;
                 }
+            }
+            if done == plan.steps {
+                // The last evaluation's paths (maze2d: x, y; bodies: the first two observation
+                // entries, torso height and pitch), for `ablate --record`.
+                let paths = serde_json::json!({
+                    "env_id": manifest.env_id,
+                    "step": done,
+                    "episodes": positions,
+                });
+                write_atomic(
+                    &plan.out.join("last_eval_paths.json"),
+                    &serde_json::to_vec(&paths)?,
+                )?;
             }
             if let Some(diagnostic) = learner.diagnose() {
                 emit(
