@@ -226,6 +226,12 @@ impl CqlTrainer {
         let device = device.clone().autodiff();
         let actor = config.actor_config(state_dim, action_dim).init(&device);
         let critic = config.critic_config(state_dim, action_dim).init(&device);
+        // Every draw under the lock: another trainer in the process (tests run side by side)
+        // must not interleave its own. Critics first, then the actor: the order a lone
+        // process drew them in before (the critics at their target copy, the actor at its
+        // first use).
+        crate::qt::initialize_now(&critic);
+        crate::qt::initialize_now(&actor);
         let adam = || {
             AdamConfig::new()
                 .with_epsilon(config.adam_epsilon as f32)

@@ -475,6 +475,18 @@ pub(crate) fn device_rng_lock() -> std::sync::MutexGuard<'static, ()> {
         .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
+/// Draws every lazily initialised parameter of `module` now (burn initialises a parameter at
+/// its first use), so the draws happen while the caller holds [`device_rng_lock`].
+pub(crate) fn initialize_now<M: Module>(module: &M) {
+    struct Touch;
+    impl burn::module::ModuleVisitor for Touch {
+        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+            let _ = param.val();
+        }
+    }
+    module.visit(&mut Touch);
+}
+
 impl BatchTensors {
     /// The actions `policy` predicts at every position of these windows.
     pub fn predict_with(&self, policy: &Ctp) -> Tensor<3> {
@@ -555,6 +567,8 @@ impl QtTrainer {
         let device = device.clone().autodiff();
         let policy = config.policy_config(state_dim, action_dim).init(&device);
         let critic = config.critic_config(state_dim, action_dim).init(&device);
+        initialize_now(&policy);
+        initialize_now(&critic);
         Self {
             ema_policy: policy.valid(),
             critic_target: critic.valid(),
