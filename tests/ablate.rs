@@ -1,6 +1,10 @@
 //! `ablate` end to end at the smoke preset: a whole table with every cell filled and a
 //! picture, and a run killed mid-way that completes on a rerun without redoing finished runs.
 
+mod common;
+#[cfg(feature = "rerun")]
+use common::recorded_entities;
+
 use std::collections::BTreeMap;
 use std::os::unix::process::CommandExt;
 use std::path::Path;
@@ -97,20 +101,6 @@ fn the_smoke_stitching_table_fills_every_cell_and_draws_its_picture() {
             assert!(entities.contains(path), "{path} missing from {entities:?}");
         }
     }
-}
-
-/// Entity paths in an `.rrd` file.
-#[cfg(feature = "rerun")]
-fn recorded_entities(rrd: &Path) -> std::collections::BTreeSet<String> {
-    let reader = std::io::BufReader::new(std::fs::File::open(rrd).unwrap());
-    let mut entities = std::collections::BTreeSet::new();
-    for msg in rerun::external::re_log_encoding::DecoderApp::decode_eager(reader).unwrap() {
-        if let rerun::log::LogMsg::ArrowMsg(_, arrow) = &msg.expect("every message decodes") {
-            let chunk = rerun::log::Chunk::from_arrow_msg(arrow).unwrap();
-            entities.insert(chunk.entity_path().to_string());
-        }
-    }
-    entities
 }
 
 #[test]

@@ -1,5 +1,9 @@
 //! End-to-end checks of the `collect` binary.
 
+mod common;
+#[cfg(feature = "rerun")]
+use common::recorded_entities;
+
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -193,20 +197,6 @@ fn the_recording_decodes_and_holds_the_maze_and_the_trajectories() {
     ] {
         assert!(entities.contains(path), "{path} missing from {entities:?}");
     }
-}
-
-/// Entity paths in an `.rrd` file.
-#[cfg(feature = "rerun")]
-fn recorded_entities(rrd: &Path) -> std::collections::BTreeSet<String> {
-    let reader = std::io::BufReader::new(std::fs::File::open(rrd).unwrap());
-    let mut entities = std::collections::BTreeSet::new();
-    for msg in rerun::external::re_log_encoding::DecoderApp::decode_eager(reader).unwrap() {
-        if let rerun::log::LogMsg::ArrowMsg(_, arrow) = &msg.expect("every message decodes") {
-            let chunk = rerun::log::Chunk::from_arrow_msg(arrow).unwrap();
-            entities.insert(chunk.entity_path().to_string());
-        }
-    }
-    entities
 }
 
 #[test]

@@ -3,7 +3,7 @@
 
 use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 use qtbench_datasets::ReferenceScores;
-use qtbench_envs::{make, EnvError};
+use qtbench_envs::{make, Env, EnvError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -83,6 +83,23 @@ pub fn mean_stderr(values: &[f64]) -> (f64, f64) {
     (mean, (var / n).sqrt())
 }
 
+/// Environments and their first observations.
+type Episodes = (Vec<Box<dyn Env>>, Vec<Vec<f32>>);
+
+/// The protocol's episodes: `config.episodes` environments of `config.env_id`, episode e reset
+/// from seed `config.seed + e`, with their first observations.
+fn start_episodes(config: &EvalConfig) -> Result<Episodes, EnvError> {
+    let mut envs = (0..config.episodes)
+        .map(|_| make(&config.env_id))
+        .collect::<Result<Vec<_>, _>>()?;
+    let first = envs
+        .iter_mut()
+        .enumerate()
+        .map(|(e, env)| env.reset(Some(config.seed + e as u64)))
+        .collect();
+    Ok((envs, first))
+}
+
 /// Runs `config.episodes` episodes of `policy` in `config.env_id`. With `critic`, each step
 /// the policy proposes one action per candidate RTG and the critic's min-Q picks one; without,
 /// the first candidate is followed.
@@ -102,9 +119,7 @@ pub fn evaluate(
         1
     };
     let k = config.context;
-    let mut envs = (0..e_count)
-        .map(|_| make(&config.env_id))
-        .collect::<Result<Vec<_>, _>>()?;
+    let (mut envs, first) = start_episodes(config)?;
     let s = envs[0].observation_dim();
     let a = envs[0].action_space().dim();
     let horizon = envs[0].max_episode_steps();
@@ -115,8 +130,7 @@ pub fn evaluate(
     let mut actions: Vec<Vec<f32>> = vec![Vec::new(); e_count];
     let mut rtg: Vec<Vec<f32>> = vec![Vec::new(); e_count * m];
     let mut raw_obs: Vec<Vec<f32>> = Vec::with_capacity(e_count);
-    for (e, env) in envs.iter_mut().enumerate() {
-        let obs = env.reset(Some(config.seed + e as u64));
+    for (e, obs) in first.into_iter().enumerate() {
         let mut norm = vec![0.0; s];
         normalizer.normalize_into(&obs, &mut norm);
         states[e].extend(norm);
@@ -267,17 +281,10 @@ pub fn evaluate_actor(
     mut on_step: impl FnMut(usize, &[Vec<f32>]),
 ) -> Result<EvalResult, EnvError> {
     let e_count = config.episodes;
-    let mut envs = (0..e_count)
-        .map(|_| make(&config.env_id))
-        .collect::<Result<Vec<_>, _>>()?;
+    let (mut envs, mut observations) = start_episodes(config)?;
     let s = envs[0].observation_dim();
     let a = envs[0].action_space().dim();
     let horizon = envs[0].max_episode_steps();
-    let mut observations: Vec<Vec<f32>> = envs
-        .iter_mut()
-        .enumerate()
-        .map(|(e, env)| env.reset(Some(config.seed + e as u64)))
-        .collect();
     let mut returns = vec![0.0f64; e_count];
     let mut lengths = vec![0usize; e_count];
     let mut active = vec![true; e_count];

@@ -1,8 +1,10 @@
 //! CQL and QDT on hand-built data: the penalty's formula, the temperatures, the targets, a
 //! chain MDP's values, and QDT's relabelled windows.
 
-use burn::module::Module;
+mod common;
+
 use burn::tensor::{Device, Tensor, TensorData};
+use common::{flat, per_param};
 use qtbench_agent::cql::{conservative_gap, penalty_candidates};
 use qtbench_agent::qdt::{relabel_returns, state_values};
 use qtbench_agent::{
@@ -141,21 +143,6 @@ fn the_entropy_temperature_moves_towards_its_target_and_the_lagrange_weight_towa
     }
 }
 
-/// Every float parameter of a module, flattened, in visiting order.
-struct Flat(Vec<f32>);
-impl burn::module::ModuleVisitor for Flat {
-    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
-        self.0
-            .extend(param.val().into_data().try_to_vec::<f32>().unwrap());
-    }
-}
-
-fn flat<M: Module>(module: &M) -> Vec<f32> {
-    let mut out = Flat(Vec::new());
-    module.visit(&mut out);
-    out.0
-}
-
 #[test]
 fn target_critics_follow_polyak_and_every_network_trains() {
     let device = Device::flex();
@@ -191,20 +178,6 @@ fn target_critics_follow_polyak_and_every_network_trains() {
             assert_ne!(b, a, "{name} parameter {i} did not train");
         }
     }
-}
-
-/// Each float parameter of a module as its own vector, in visiting order.
-fn per_param<M: Module>(module: &M) -> Vec<Vec<f32>> {
-    struct PerParam(Vec<Vec<f32>>);
-    impl burn::module::ModuleVisitor for PerParam {
-        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
-            self.0
-                .push(param.val().into_data().try_to_vec::<f32>().unwrap());
-        }
-    }
-    let mut out = PerParam(Vec::new());
-    module.visit(&mut out);
-    out.0
 }
 
 #[test]

@@ -1,8 +1,11 @@
 //! The objectives as training really runs them: the actor step through `QtTrainer::train_step`,
 //! the critic's targets on the windows `train` samples, the per-task settings and schedules.
 
+mod common;
+
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
+use common::flat;
 use qtbench_agent::presets::{task_hyperparameters, SPARSE_REWARD_ETA};
 use qtbench_agent::qt::BatchTensors;
 use qtbench_agent::targets::{bellman_targets, TargetKind};
@@ -401,21 +404,6 @@ fn delayed_maze_returns_to_go_through_the_sampler_equal_hand_sums() {
         );
         assert_eq!(w.dones[k - 1], 1.0);
     }
-}
-
-/// Every float parameter of a module, flattened, in visiting order.
-struct Flat(Vec<f32>);
-impl burn::module::ModuleVisitor for Flat {
-    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
-        self.0
-            .extend(param.val().into_data().try_to_vec::<f32>().unwrap());
-    }
-}
-
-fn flat<M: Module>(module: &M) -> Vec<f32> {
-    let mut out = Flat(Vec::new());
-    module.visit(&mut out);
-    out.0
 }
 
 #[test]

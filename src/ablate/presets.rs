@@ -99,26 +99,7 @@ impl Preset {
     /// `FIELD=VALUE` overrides on the preset's JSON form (VALUE in JSON; a bare word is a
     /// string).
     pub fn with_overrides(self, overrides: &[String]) -> Result<Self, String> {
-        let mut value = serde_json::to_value(&self).map_err(|e| e.to_string())?;
-        for item in overrides {
-            let (field, raw) = item
-                .split_once('=')
-                .ok_or_else(|| format!("--set expects FIELD=VALUE, got `{item}`"))?;
-            let fields = value.as_object_mut().expect("a preset is a JSON object");
-            if !fields.contains_key(field) {
-                let mut known: Vec<&str> = fields.keys().map(String::as_str).collect();
-                known.sort_unstable();
-                return Err(format!(
-                    "--set: unknown preset field `{field}`; known: {}",
-                    known.join(", ")
-                ));
-            }
-            let parsed = serde_json::from_str(raw)
-                .unwrap_or_else(|_| serde_json::Value::String(raw.to_string()));
-            fields.insert(field.to_string(), parsed);
-        }
-        let preset: Preset = serde_json::from_value(value)
-            .map_err(|e| format!("--set: a value does not fit its field's type: {e}"))?;
+        let preset = crate::overrides::apply_overrides(self, overrides, "preset field")?;
         if preset.steps == 0 || preset.eval_every == 0 || preset.seeds.is_empty() {
             return Err(
                 "a preset needs positive steps and eval_every and at least one seed".into(),

@@ -299,34 +299,9 @@ fn cql_config_from(args: &Args, manifest: &Manifest, steps: Option<usize>) -> Re
     Ok(config)
 }
 
-/// `FIELD=VALUE` overrides on the configuration's JSON form, so every field (present and
-/// future) can be set without a flag of its own; unknown fields and ill-typed values are errors.
+/// `train --set`, on the configuration of `--method`.
 fn apply_overrides<C: Serialize + DeserializeOwned>(config: C, overrides: &[String]) -> Result<C> {
-    if overrides.is_empty() {
-        return Ok(config);
-    }
-    let mut value = serde_json::to_value(&config)?;
-    for item in overrides {
-        let Some((field, raw)) = item.split_once('=') else {
-            bail!("--set expects FIELD=VALUE, got `{item}`");
-        };
-        let fields = value
-            .as_object_mut()
-            .expect("the configuration is a JSON object");
-        if !fields.contains_key(field) {
-            let mut known: Vec<&str> = fields.keys().map(String::as_str).collect();
-            known.sort_unstable();
-            bail!(
-                "--set: unknown field `{field}`; known: {}",
-                known.join(", ")
-            );
-        }
-        // A bare word that is not JSON is taken as a string (e.g. `target=one-step`).
-        let parsed = serde_json::from_str(raw)
-            .unwrap_or_else(|_| serde_json::Value::String(raw.to_string()));
-        fields.insert(field.to_string(), parsed);
-    }
-    serde_json::from_value(value).context("--set: a value does not fit its field's type")
+    qtbench::overrides::apply_overrides(config, overrides, "field").map_err(|e| anyhow::anyhow!(e))
 }
 
 /// Drops log lines written after the checkpoint at `steps_done` (by an interrupted run), so a
