@@ -179,6 +179,11 @@ pub struct QtConfig {
     /// Choose among candidate RTGs by Q at inference ("infer with Q").
     #[config(default = true)]
     pub infer_with_q: bool,
+    /// The policy reads returns-to-go (the conditional transformer policy, CTP). Off, it is a
+    /// return-free transformer (BC's policy) that QT's critics and Q term can still train: the
+    /// components ablation's "BC + n-step Q" (Table 3, experiment 2).
+    #[config(default = true)]
+    pub condition_on_return: bool,
     // --- returns-to-go ---
     /// Returns-to-go are divided by this before they enter the policy.
     #[config(default = 10.0)]
@@ -202,12 +207,19 @@ impl QtConfig {
     }
 
     /// Makes the switches consistent with the method: DT and BC train no critic, use no Q
-    /// and a single RTG target.
+    /// and a single RTG target; BC's policy reads no returns. A return-free policy proposes
+    /// the same action for every RTG candidate, so it keeps one.
     pub fn normalized(mut self) -> Self {
         if self.method != Method::Qt {
             self.train_with_q = false;
             self.infer_with_q = false;
             self.eta = 0.0;
+            self.rtg_targets.truncate(1);
+        }
+        if self.method == Method::Bc {
+            self.condition_on_return = false;
+        }
+        if !self.condition_on_return {
             self.rtg_targets.truncate(1);
         }
         self
@@ -251,7 +263,7 @@ impl QtConfig {
             .with_context(self.context)
             .with_dropout(self.dropout)
             .with_max_timestep(self.max_timestep)
-            .with_condition_on_return(self.method != Method::Bc)
+            .with_condition_on_return(self.condition_on_return)
             .with_predict_next_state(self.state_loss_weight > 0.0)
             .with_init_std(self.transformer_init_std)
     }

@@ -108,6 +108,52 @@ fn dt_and_bc_train_without_a_critic() {
     }
 }
 
+/// Table 3's "BC + n-step Q": QT's critics and Q term on a policy that reads no returns.
+#[test]
+fn a_return_free_policy_trains_with_the_critic_and_ignores_returns() {
+    let device = Device::flex();
+    let config = tiny(Method::Qt, 60)
+        .with_condition_on_return(false)
+        .normalized();
+    assert_eq!(
+        config.rtg_targets.len(),
+        1,
+        "one candidate: every RTG gives one action"
+    );
+    assert!(config.train_with_q && config.uses_critic());
+    assert!(
+        !QtConfig::cpu_small(Method::Bc)
+            .normalized()
+            .condition_on_return
+    );
+    let mut trainer = QtTrainer::new(config, 3, 2, &device);
+    let data = batches(60);
+    let metrics: Vec<_> = data.iter().map(|b| trainer.train_step(b)).collect();
+    let last = metrics.last().unwrap();
+    assert!(last.critic_loss > 0.0 && last.q_loss != 0.0, "{last:?}");
+    assert!(last.mean_q.is_finite());
+    let probe = sampler(4).sample(8);
+    let mut other_returns = probe.clone();
+    other_returns
+        .returns_to_go
+        .iter_mut()
+        .for_each(|r| *r = *r * 3.0 + 5.0);
+    assert_eq!(
+        act_of(&trainer, &probe, &device),
+        act_of(&trainer, &other_returns, &device),
+        "the return-free policy's actions do not depend on the returns-to-go"
+    );
+    // The same network conditioned on returns does read them.
+    let mut ctp = QtTrainer::new(tiny(Method::Qt, 60), 3, 2, &device);
+    for b in &data[..20] {
+        ctp.train_step(b);
+    }
+    assert_ne!(
+        act_of(&ctp, &probe, &device),
+        act_of(&ctp, &other_returns, &device)
+    );
+}
+
 #[test]
 fn the_optional_next_state_loss_is_trained_and_off_by_default() {
     let device = Device::flex();

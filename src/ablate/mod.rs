@@ -99,6 +99,9 @@ pub fn train_args(
     if matches!(cell.method.as_str(), "cql" | "qdt") {
         args.extend(["--cache-dir".into(), cache.display().to_string()]);
     }
+    for set in preset.train_overrides(&cell.method, &cell.dataset) {
+        args.extend(["--set".into(), set]);
+    }
     for arg in &cell.args {
         match arg {
             Arg::Plain(a) => args.push(a.clone()),
@@ -138,38 +141,28 @@ mod tests {
 
     #[test]
     fn train_arguments_carry_the_cell_and_resolve_fixed_rtgs() {
-        let t = table("rtg").unwrap();
         let p = preset("quick").unwrap();
-        let cell = t.cell("DT", "RTG 2000").unwrap();
-        let args = train_args(
-            cell,
-            1,
-            &p,
-            Path::new("d"),
-            Path::new("o"),
-            Path::new("c"),
-            4000.0,
-        );
-        let joined = args.join(" ");
+        let args_of = |name: &str, row: &str, column: &str, seed: u64, expert: f64| {
+            let t = table(name).unwrap();
+            let cell = t.cell(row, column).unwrap();
+            let (d, o, c) = (Path::new("d"), Path::new("o"), Path::new("c"));
+            train_args(cell, seed, &p, d, o, c, expert).join(" ")
+        };
+        let joined = args_of("rtg", "DT", "RTG 2000", 1, 4000.0);
         assert!(joined.contains("--method qt"), "{joined}");
         assert!(joined.contains("--no-train-q --no-infer-q"), "{joined}");
         // 2000 of D4RL's 4592.3 is 0.43551 of the expert: 1742.0 of this one's 4000.
         assert!(joined.ends_with("--set rtg_targets=[1742.0]"), "{joined}");
         assert!(joined.contains("--eval-episodes 10 --seed 1"), "{joined}");
         assert!(!joined.contains("--cache-dir"));
-        let cql = table("stitching").unwrap();
-        let cell = cql.cell("umaze", "QDT").unwrap();
-        let joined = train_args(
-            cell,
-            0,
-            &p,
-            Path::new("d"),
-            Path::new("o"),
-            Path::new("c"),
-            1.0,
-        )
-        .join(" ");
+        // The quick preset widens QT's critic on the bodies only.
+        assert!(joined.contains("--set critic_hidden=256"), "{joined}");
+        let joined = args_of("stitching", "umaze", "QDT", 0, 1.0);
         assert!(joined.contains("--eval-episodes 50"), "{joined}");
         assert!(joined.contains("--cache-dir c"), "{joined}");
+        let joined = args_of("stitching", "umaze", "QT", 0, 1.0);
+        assert!(!joined.contains("critic_hidden"), "{joined}");
+        let joined = args_of("sparse-reward", "hopper-medium dense", "DT", 0, 1.0);
+        assert!(!joined.contains("critic_hidden"), "{joined}");
     }
 }

@@ -21,6 +21,10 @@ pub struct Preset {
     pub maze_transitions: Option<usize>,
     /// Transitions per locomotion dataset (None: `collect`'s default).
     pub locomotion_transitions: Option<usize>,
+    /// QT's critic width on the locomotion bodies (None: the network preset's, as wide as the
+    /// policy). Passed to every QT cell on a locomotion dataset as `--set critic_hidden=N`.
+    #[serde(default)]
+    pub locomotion_critic_hidden: Option<usize>,
 }
 
 /// Every preset's name.
@@ -32,7 +36,11 @@ pub const PRESET_NAMES: [&str; 3] = ["smoke", "quick", "paper"];
 /// maze2d-medium QT led DT by 33.6 to 10.5 at 3000 steps and by 34.9 to 11.3 at 5000, so 3000
 /// steps keep the ordering at 60 % of the cost; maze returns are bimodal (462–580 or 0), so
 /// 50 evaluation episodes per maze; 200k transitions per maze (every maze's data still
-/// covers its cells) instead of D4RL's 1–4M.
+/// covers its cells) instead of D4RL's 1–4M. On the locomotion bodies QT's critic is 3×256
+/// instead of the small preset's 3×64 (tuning seeds 100–102, hopper-like medium-replay, η 3:
+/// at 3×64 the critic over-estimated the Monte-Carlo return by +118/+312/+15 and QT ended at
+/// 11.8 ± 10.8 after 5k steps, 6.5 ± 2.1 at 3k; at 3×256 by +16/+7/+9, ending at 24.5 ± 4.8,
+/// 12.5 ± 9.1 at 3k; DT 27.7 ± 2.4). 256 is the official critic width at paper size.
 pub fn preset(name: &str) -> Result<Preset, String> {
     match name {
         "smoke" => Ok(Preset {
@@ -45,6 +53,7 @@ pub fn preset(name: &str) -> Result<Preset, String> {
             seeds: vec![0],
             maze_transitions: Some(3_000),
             locomotion_transitions: Some(3_000),
+            locomotion_critic_hidden: None,
         }),
         "quick" => Ok(Preset {
             name: "quick".into(),
@@ -56,6 +65,7 @@ pub fn preset(name: &str) -> Result<Preset, String> {
             seeds: vec![0, 1, 2],
             maze_transitions: Some(200_000),
             locomotion_transitions: None,
+            locomotion_critic_hidden: Some(256),
         }),
         "paper" => Ok(Preset {
             name: "paper".into(),
@@ -67,6 +77,7 @@ pub fn preset(name: &str) -> Result<Preset, String> {
             seeds: vec![0, 1, 2],
             maze_transitions: None,
             locomotion_transitions: None,
+            locomotion_critic_hidden: None,
         }),
         other => Err(format!(
             "unknown preset `{other}`; known: {}",
@@ -85,6 +96,16 @@ impl Preset {
             self.maze_episodes
         } else {
             self.locomotion_episodes
+        }
+    }
+
+    /// `train --set` overrides the preset adds to a cell of `method` on `dataset`.
+    pub fn train_overrides(&self, method: &str, dataset: &str) -> Vec<String> {
+        match self.locomotion_critic_hidden {
+            Some(width) if method == "qt" && !Self::is_maze(dataset) => {
+                vec![format!("critic_hidden={width}")]
+            }
+            _ => Vec::new(),
         }
     }
 

@@ -95,37 +95,59 @@ fn fmt_paper(p: Option<f64>) -> String {
 pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String {
     let mut out = format!("## {}\n\n", table.title);
     out.push_str(&format!(
-        "Preset `{}` ({} network, {} steps, evaluation every {} steps, {} maze / {} locomotion episodes), seeds {:?}. \
+        "Preset `{}` ({} network{}, {} steps, evaluation every {} steps, {} maze / {} locomotion episodes), seeds {:?}. \
          Each cell: normalised score, mean ± standard error over seeds, of the **last** evaluation / of the **best** \
          evaluation (selected on evaluation returns, as the paper reports), then the paper's number (mean of 3 seeds, \
-         D4RL; qtbench's environments are re-creations, so only orderings compare). Bold: the row's best last score.\n\n",
+         D4RL; qtbench's environments are re-creations, so only orderings compare). Bold: the {} best last score.\n\n",
         preset.name,
         preset.network,
+        preset
+            .locomotion_critic_hidden
+            .map_or(String::new(), |w| format!(", QT's critic {w} wide on the bodies")),
         preset.steps,
         preset.eval_every,
         preset.maze_episodes,
         preset.locomotion_episodes,
-        preset.seeds
+        preset.seeds,
+        if table.columns.len() == 1 {
+            "column's"
+        } else {
+            "row's"
+        }
     ));
     out.push_str(&format!("| | {} |\n", table.columns.join(" | ")));
     out.push_str(&format!("|---|{}\n", "---|".repeat(table.columns.len())));
     let mut wall = 0.0;
     let mut missing = 0;
-    for row in &table.rows {
-        let stats: Vec<Option<CellStats>> = table
-            .columns
-            .iter()
-            .map(|c| cell_stats(records, row, c))
-            .collect();
-        let top = stats
-            .iter()
+    let grid: Vec<Vec<Option<CellStats>>> = table
+        .rows
+        .iter()
+        .map(|row| {
+            table
+                .columns
+                .iter()
+                .map(|c| cell_stats(records, row, c))
+                .collect()
+        })
+        .collect();
+    let best_of = |cells: &mut dyn Iterator<Item = &Option<CellStats>>| {
+        cells
             .flatten()
             .map(|s| s.last_mean)
-            .fold(f64::NEG_INFINITY, f64::max);
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    // A one-column table (the components ablation) compares its rows.
+    let column_top = best_of(&mut grid.iter().flatten());
+    for (row, stats) in table.rows.iter().zip(&grid) {
+        let top = if table.columns.len() == 1 {
+            column_top
+        } else {
+            best_of(&mut stats.iter())
+        };
         let cells: Vec<String> = table
             .columns
             .iter()
-            .zip(&stats)
+            .zip(stats)
             .map(|(column, s)| {
                 let paper = table.cell(row, column).and_then(|c| c.paper);
                 match s {
@@ -371,5 +393,31 @@ mod tests {
             "{csv}"
         );
         assert!(csv.contains("stitching,smoke,medium,QT,,,,,,172,"), "{csv}");
+    }
+
+    #[test]
+    fn a_one_column_table_bolds_its_best_row() {
+        let t = table("components").unwrap();
+        let column = "walker2d-medium-replay";
+        let records = vec![
+            record("1 BC, no Q", column, 0, 12.0, 12.0),
+            record("3 CTP, no Q", column, 0, 40.0, 41.0),
+            record(
+                "7 CTP + n-step Q, train and infer (QT)",
+                column,
+                0,
+                35.0,
+                50.0,
+            ),
+        ];
+        let md = markdown(&t, &preset("smoke").unwrap(), &records);
+        assert!(md.contains("| 3 CTP, no Q | **40.0 ± 0.0** /"), "{md}");
+        assert!(md.contains("| 1 BC, no Q | 12.0 ± 0.0 /"), "{md}");
+        assert!(md.contains("(QT) | 35.0 ± 0.0 /"), "{md}");
+        assert!(md.contains("Bold: the column's best"), "{md}");
+        let bold_rows = md
+            .lines()
+            .filter(|l| l.starts_with("| ") && l.contains("**"));
+        assert_eq!(bold_rows.count(), 1, "{md}");
     }
 }

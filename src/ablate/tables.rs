@@ -69,13 +69,21 @@ impl Table {
 }
 
 /// Every table's name, in `ablate list` order.
-pub const TABLE_NAMES: [&str; 5] = ["stitching", "sparse-reward", "eta", "horizon", "rtg"];
+pub const TABLE_NAMES: [&str; 6] = [
+    "stitching",
+    "sparse-reward",
+    "components",
+    "eta",
+    "horizon",
+    "rtg",
+];
 
 /// The table called `name`.
 pub fn table(name: &str) -> Result<Table, String> {
     match name {
         "stitching" => Ok(stitching()),
         "sparse-reward" => Ok(sparse_reward()),
+        "components" => Ok(components()),
         "eta" => Ok(eta()),
         "horizon" => Ok(horizon()),
         "rtg" => Ok(rtg()),
@@ -237,6 +245,50 @@ fn sparse_reward() -> Table {
     )
 }
 
+/// Table 3: QT's components on walker2d-like medium-replay. Every row is `train --method qt`
+/// with parts switched off, so the rows differ only in the components (BC's policy is the
+/// same transformer without return tokens, trained with QT's optimiser, not `--method bc`'s
+/// Decision-Transformer settings). A return-free policy proposes one action whatever the RTG,
+/// so its "inference with Q" has a single candidate to score.
+fn components() -> Table {
+    const BC: &str = "condition_on_return=false";
+    let rows: [(&str, &[&str], f64); 7] = [
+        (
+            "1 BC, no Q",
+            &["--set", BC, "--no-train-q", "--no-infer-q"],
+            32.3,
+        ),
+        ("2 BC + n-step Q, train and infer", &["--set", BC], 82.2),
+        ("3 CTP, no Q", &["--no-train-q", "--no-infer-q"], 79.4),
+        ("4 CTP + n-step Q, infer only", &["--no-train-q"], 87.6),
+        ("5 CTP + n-step Q, train only", &["--no-infer-q"], 97.7),
+        (
+            "6 CTP + 1-step Q, train and infer",
+            &["--target", "one-step"],
+            85.6,
+        ),
+        ("7 CTP + n-step Q, train and infer (QT)", &[], 98.5),
+    ];
+    let column = "walker2d-medium-replay";
+    Table {
+        name: "components",
+        title: "Table 3: QT's components (walker2d-like medium-replay, dense reward)",
+        rows: rows.iter().map(|r| r.0.to_string()).collect(),
+        columns: vec![column.to_string()],
+        cells: rows
+            .iter()
+            .map(|(row, args, paper)| Cell {
+                row: row.to_string(),
+                column: column.to_string(),
+                dataset: "walker2d-like-medium-replay-v0".to_string(),
+                method: "qt".to_string(),
+                args: plain(args),
+                paper: Some(*paper),
+            })
+            .collect(),
+    }
+}
+
 /// Table 10: η on walker2d-like medium-replay, dense and delayed.
 fn eta() -> Table {
     let etas = ["0.01", "0.1", "1", "2", "3"];
@@ -385,5 +437,11 @@ mod tests {
         let cell = t.cell("walker2d-medium-replay delayed", "CQL").unwrap();
         assert_eq!(cell.dataset, "walker2d-like-medium-replay-v0-delayed");
         assert_eq!(cell.paper, Some(3.2));
+        let t = table("components").unwrap();
+        assert_eq!(t.cells.len(), 7);
+        let bc_q = &t.cells[1];
+        assert_eq!(bc_q.paper, Some(82.2));
+        assert_eq!(bc_q.args, plain(&["--set", "condition_on_return=false"]));
+        assert!(t.cells.iter().all(|c| c.method == "qt"));
     }
 }

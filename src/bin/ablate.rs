@@ -147,16 +147,18 @@ fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Result<()> {
         );
         println!("  datasets: {}", table.datasets().join(", "));
         for cell in &table.cells {
-            let args: Vec<String> = cell
-                .args
-                .iter()
-                .map(|a| match a {
+            let preset_sets = preset
+                .train_overrides(&cell.method, &cell.dataset)
+                .into_iter()
+                .flat_map(|set| ["--set".to_string(), set]);
+            let args: Vec<String> = preset_sets
+                .chain(cell.args.iter().map(|a| match a {
                     plan::Arg::Plain(s) => s.clone(),
-                    plan::Arg::RtgFraction(f) => format!("rtg_targets=[{f:.3} × expert]"),
-                })
+                    plan::Arg::RtgFraction(f) => format!("--set rtg_targets=[{f:.3} × expert]"),
+                }))
                 .collect();
             println!(
-                "  {:<32} {:<14} {} --method {} {}",
+                "  {:<38} {:<14} {} --method {} {}",
                 cell.row,
                 cell.column,
                 cell.dataset,
