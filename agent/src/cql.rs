@@ -21,9 +21,11 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
-use crate::critic::{Activation, CriticConfig, TwinCritic};
+use crate::critic::{Activation, CriticConfig, QNetwork, TwinCritic};
+use crate::grad_sum::sum_gradients;
 use crate::soft_update::soft_update;
 use crate::tanh_gaussian::{TanhGaussianActor, TanhGaussianConfig};
+use crate::threads::SidePools;
 use crate::transitions::TransitionBatch;
 
 /// Every hyper-parameter of CQL. Defaults are CORL's `TrainConfig` (its locomotion configs);
@@ -212,6 +214,8 @@ pub struct CqlTrainer {
     pub step: usize,
     state_dim: usize,
     action_dim: usize,
+    /// Where the two critics' branches of a step run side by side.
+    side_pools: SidePools,
 }
 
 /// Separates CQL's noise streams from any other user of the run's seed.
@@ -252,6 +256,7 @@ impl CqlTrainer {
             step: 0,
             state_dim,
             action_dim,
+            side_pools: SidePools::new(),
         }
     }
 
@@ -307,27 +312,43 @@ impl CqlTrainer {
             ..CqlMetrics::default()
         };
 
-        // 1. The entropy temperature.
-        let (mean, log_std) = self.actor.distribution(states.clone());
-        let (new_actions, log_pi) = self.actor.sample(mean, log_std, policy_noise);
-        metrics.log_pi = log_pi.clone().detach().mean().into_scalar::<f32>() as f64;
+        // 1.–2. The entropy temperature and the policy loss: the actor's graph, through
+        //      critics whose parameters take no gradient. Their gradients are taken here and
+        //      applied in step 5 (every loss sees the parameters before any update).
         let alpha = if c.automatic_entropy_tuning {
             self.log_alpha.get().exp() * c.alpha_multiplier
         } else {
             c.alpha_multiplier
         };
         metrics.alpha = alpha;
-        // −mean(log α·(log π + H̄)) with log α a scalar: −log α·mean(log π + H̄).
-        let entropy_gap = metrics.log_pi + self.target_entropy();
-        let alpha_loss = c
-            .automatic_entropy_tuning
-            .then(|| self.log_alpha.value.val().mul_scalar(-entropy_gap));
-
-        // 2. The policy loss, through critics whose parameters take no gradient.
-        let frozen = self.critic.clone().no_grad();
-        let q_new = frozen.min_q(states.clone(), new_actions).reshape([b]);
-        let policy_loss = (log_pi.mul_scalar(alpha) - q_new).mean();
-        metrics.policy_loss = policy_loss.clone().into_scalar::<f32>() as f64;
+        let target_entropy = self.target_entropy();
+        let actor_branch = {
+            let (actor, frozen, log_alpha) =
+                (&self.actor, self.critic.clone().no_grad(), &self.log_alpha);
+            let (states, automatic) = (states.clone(), c.automatic_entropy_tuning);
+            move || {
+                let (mean, log_std) = actor.distribution(states.clone());
+                let (new_actions, log_pi) = actor.sample(mean, log_std, policy_noise);
+                let mean_log_pi = log_pi.clone().detach().mean().into_scalar::<f32>() as f64;
+                // −mean(log α·(log π + H̄)) with log α a scalar: −log α·mean(log π + H̄).
+                let alpha_step = automatic.then(|| {
+                    let loss = log_alpha
+                        .value
+                        .val()
+                        .mul_scalar(-(mean_log_pi + target_entropy));
+                    let value = loss.clone().into_scalar::<f32>() as f64;
+                    (
+                        value,
+                        GradientsParams::from_grads(loss.backward(), log_alpha),
+                    )
+                });
+                let q_new = frozen.min_q(states, new_actions).reshape([b]);
+                let policy_loss = (log_pi.mul_scalar(alpha) - q_new).mean();
+                let value = policy_loss.clone().into_scalar::<f32>() as f64;
+                let grads = GradientsParams::from_grads(policy_loss.backward(), actor);
+                (mean_log_pi, alpha_step, value, grads)
+            }
+        };
 
         // 3. The TD target from the policy's next action and the target critics.
         let actor = self.actor.valid();
@@ -365,22 +386,27 @@ impl CqlTrainer {
         ));
         let all_states = Tensor::cat(vec![states, repeated_states], 0);
         let all_actions = Tensor::cat(vec![actions, blocks_by_state(proposal_actions, b, n)], 0);
-        let (q1, q2) = self.critic.forward(all_states, all_actions);
         let log_pi_current = Tensor::<2>::from_inner(cur_log_pi.reshape([b, n]));
         let log_pi_next = Tensor::<2>::from_inner(nxt_log_pi.reshape([b, n]));
-        let td_target_q = td_target.clone();
-        let split = |q: Tensor<2>| {
-            let data = q.clone().narrow(0, 0, b).reshape([b]);
-            let sampled = q.narrow(0, b, 3 * b * n).reshape([b, 3, n]);
-            let part = |i: usize| sampled.clone().narrow(1, i, 1).reshape([b, n]);
-            (data, part(0), part(1), part(2))
+        // The penalty's weight: cql_alpha, or α′·cql_alpha with α′ from before this step.
+        let alpha_prime = self.log_alpha_prime.get().exp().clamp(0.0, 1e6);
+        let weight = if c.lagrange {
+            alpha_prime * c.cql_alpha
+        } else {
+            c.cql_alpha
         };
-        let penalty_and_mse = |q: Tensor<2>| {
-            let (data, random, current, next) = split(q);
-            let mse = (data.clone() - td_target_q.clone()).square().mean();
-            let mean_random = random.clone().mean().into_scalar::<f32>() as f64;
+        // Each critic's loss MSE_i + weight·gap_i involves only its own parameters, so each
+        // runs on its own autodiff graph, side by side with the other and with the actor.
+        let critic_branch = |q: &QNetwork| {
+            let q = q.clone().fork(&device);
+            let values = q.forward(all_states.clone(), all_actions.clone());
+            let data = values.clone().narrow(0, 0, b).reshape([b]);
+            let sampled = values.narrow(0, b, 3 * b * n).reshape([b, 3, n]);
+            let part = |i: usize| sampled.clone().narrow(1, i, 1).reshape([b, n]);
+            let (random, current, next) = (part(0), part(1), part(2));
+            let mse = (data.clone() - td_target.clone()).square().mean();
             let candidates = penalty_candidates(
-                random,
+                random.clone(),
                 current,
                 log_pi_current.clone(),
                 next,
@@ -390,56 +416,59 @@ impl CqlTrainer {
                 c.importance_sample,
             );
             let gap = conservative_gap(candidates, data.clone(), c.temperature);
-            (
-                mse,
-                gap,
-                data.mean().into_scalar::<f32>() as f64,
-                mean_random,
-            )
+            let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
+            let out = CriticBranch {
+                mse: scalar(&mse),
+                gap: scalar(&gap),
+                mean_q: scalar(&data.mean()),
+                mean_q_random: scalar(&random.mean()),
+                grads: GradientsParams::new(),
+            };
+            // The Lagrange target shifts the penalty by a constant: no effect on the gradient.
+            let loss = mse + gap.mul_scalar(weight);
+            CriticBranch {
+                grads: GradientsParams::from_grads(loss.backward(), &q),
+                ..out
+            }
         };
-        let (mse1, gap1, mean_q1, q1_rand) = penalty_and_mse(q1);
-        let (mse2, gap2, _, _) = penalty_and_mse(q2);
-        metrics.qf1_loss = mse1.clone().into_scalar::<f32>() as f64;
-        metrics.qf2_loss = mse2.clone().into_scalar::<f32>() as f64;
-        metrics.average_qf1 = mean_q1;
-        metrics.cql_q1_rand = q1_rand;
-        let gaps = (
-            gap1.clone().into_scalar::<f32>() as f64,
-            gap2.clone().into_scalar::<f32>() as f64,
+        // The actor's (small) branch first on every thread, then one critic per core.
+        let (mean_log_pi, alpha_step, policy_loss, actor_grads) = actor_branch();
+        let (q1, q2) = self.side_pools.join(
+            || critic_branch(&self.critic.q1),
+            || critic_branch(&self.critic.q2),
         );
-        metrics.cql_qf1_diff = gaps.0;
-        let (weight, alpha_prime_loss) = if c.lagrange {
-            let alpha_prime = self.log_alpha_prime.get().exp().clamp(0.0, 1e6);
-            // −½ Σ_i α′·cql_alpha·(gap_i − target), differentiated in log α′ only.
-            let log_alpha_prime = self.log_alpha_prime.value.val();
-            let loss = log_alpha_prime.exp().clamp(0.0, 1e6).mul_scalar(
-                -0.5 * c.cql_alpha * (gaps.0 - c.target_action_gap + gaps.1 - c.target_action_gap),
-            );
-            (alpha_prime * c.cql_alpha, Some(loss))
-        } else {
-            (c.cql_alpha, None)
-        };
-        metrics.alpha_prime = if c.lagrange {
-            weight / c.cql_alpha
-        } else {
-            0.0
-        };
-        // The Lagrange target shifts the penalty by a constant: no effect on the gradient.
-        let qf_loss = mse1 + mse2 + (gap1 + gap2).mul_scalar(weight);
+        metrics.log_pi = mean_log_pi;
+        metrics.policy_loss = policy_loss;
+        metrics.qf1_loss = q1.mse;
+        metrics.qf2_loss = q2.mse;
+        metrics.average_qf1 = q1.mean_q;
+        metrics.cql_q1_rand = q1.mean_q_random;
+        metrics.cql_qf1_diff = q1.gap;
+        metrics.alpha_prime = if c.lagrange { alpha_prime } else { 0.0 };
+        // −½ Σ_i α′·cql_alpha·(gap_i − target), differentiated in log α′ only.
+        let alpha_prime_loss = c.lagrange.then(|| {
+            self.log_alpha_prime
+                .value
+                .val()
+                .exp()
+                .clamp(0.0, 1e6)
+                .mul_scalar(
+                    -0.5 * c.cql_alpha
+                        * (q1.gap - c.target_action_gap + q2.gap - c.target_action_gap),
+                )
+        });
 
         // 5. The updates, in CORL's order.
-        if let Some(loss) = alpha_loss {
-            metrics.alpha_loss = loss.clone().into_scalar::<f32>() as f64;
-            let grads = GradientsParams::from_grads(loss.backward(), &self.log_alpha);
+        if let Some((loss, grads)) = alpha_step {
+            metrics.alpha_loss = loss;
             self.log_alpha = self
                 .alpha_optim
                 .step(c.policy_lr, self.log_alpha.clone(), grads);
         }
-        let grads = GradientsParams::from_grads(policy_loss.backward(), &self.actor);
         self.actor = self
             .actor_optim
-            .step(c.policy_lr, self.actor.clone(), grads);
-        let grads = GradientsParams::from_grads(qf_loss.backward(), &self.critic);
+            .step(c.policy_lr, self.actor.clone(), actor_grads);
+        let grads = sum_gradients(&self.critic, vec![q1.grads, q2.grads]);
         self.critic = self.critic_optim.step(c.qf_lr, self.critic.clone(), grads);
         if let Some(loss) = alpha_prime_loss {
             let grads = GradientsParams::from_grads(loss.backward(), &self.log_alpha_prime);
@@ -460,6 +489,15 @@ impl CqlTrainer {
     pub fn inference_models(&self) -> (TanhGaussianActor, TwinCritic) {
         (self.actor.valid(), self.critic.valid())
     }
+}
+
+/// What one critic's branch of a step measured, and its gradients.
+struct CriticBranch {
+    mse: f64,
+    gap: f64,
+    mean_q: f64,
+    mean_q_random: f64,
+    grads: GradientsParams,
 }
 
 /// Rows laid out as 3 proposal blocks of `[b·n]` (state-major) reordered to state-major

@@ -18,3 +18,60 @@ pub fn on_tensor_threads<R: Send>(work: impl FnOnce() -> R + Send) -> R {
         Err(_) => work(),
     }
 }
+
+/// Two single-thread pools for two independent pieces of tensor work, one per core, each with
+/// every kernel inline. burn-flex splits a large GEMM over the calling pool; on the 2-vCPU
+/// machines this suite was built on, one [7936, 256] × [256, 256] GEMM split over two threads
+/// ran slower than on one (`bench train`'s GEMM peak), while two such GEMMs on their own
+/// threads run side by side. Results do not depend on it: each piece runs the same kernels.
+pub struct SidePools {
+    pools: Option<[rayon::ThreadPool; 2]>,
+}
+
+impl SidePools {
+    /// Two pools when the current pool has at least two threads; otherwise none, and
+    /// [`SidePools::join`] runs both pieces one after the other on the current thread.
+    pub fn new() -> Self {
+        let single = || {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .thread_name(|i| format!("qtbench-side-{i}"))
+                .build()
+                .ok()
+        };
+        let pools = if rayon::current_num_threads() >= 2 {
+            single().zip(single()).map(|(a, b)| [a, b])
+        } else {
+            None
+        };
+        Self { pools }
+    }
+
+    /// `(a(), b())`, side by side when there are two pools.
+    pub fn join<RA: Send, RB: Send>(
+        &self,
+        a: impl FnOnce() -> RA + Send,
+        b: impl FnOnce() -> RB + Send,
+    ) -> (RA, RB) {
+        match &self.pools {
+            Some([pa, pb]) => std::thread::scope(|scope| {
+                let other = scope.spawn(|| pb.install(b));
+                let first = pa.install(a);
+                (first, other.join().expect("a side pool's work panicked"))
+            }),
+            None => (a(), b()),
+        }
+    }
+}
+
+impl Default for SidePools {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl std::fmt::Debug for SidePools {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "SidePools({})", if self.pools.is_some() { 2 } else { 0 })
+    }
+}

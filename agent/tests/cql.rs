@@ -249,6 +249,28 @@ fn training_is_reproducible_and_batches_are_transitions() {
 }
 
 #[test]
+fn training_does_not_depend_on_the_thread_count() {
+    // On two threads the critics' branches run side by side on pools of their own, on one
+    // after each other; neither may show in the results.
+    let device = Device::flex();
+    let data = chain(6, 2);
+    let sampler = TransitionSampler::new(&data, false);
+    let run = |threads: usize| {
+        common::on_threads(threads, || {
+            let mut trainer = CqlTrainer::new(small(2), 1, 1, &device);
+            let mut rng = ChaCha8Rng::seed_from_u64(9);
+            (0..4)
+                .map(|_| trainer.train_step(&sampler.sample(&mut rng, 32)))
+                .collect::<Vec<_>>()
+        })
+    };
+    let one = run(1);
+    assert_eq!(one, run(2));
+    assert!(one.iter().all(|m| m.qf1_loss > 0.0 && m.qf2_loss > 0.0));
+    assert_ne!(one[3].qf1_loss, one[3].qf2_loss, "the critics are distinct");
+}
+
+#[test]
 fn qdt_windows_end_on_the_relabelled_return_and_stay_consistent_before_it() {
     // One trajectory of 5 steps with rewards 1..5 and values that make relabelling matter.
     let mut data = Transitions::new(1, 1);

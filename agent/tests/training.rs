@@ -1,6 +1,8 @@
 //! Training-loop checks on a small synthetic dataset: losses fall, checkpoints round-trip and
 //! a resumed run repeats the uninterrupted one.
 
+mod common;
+
 use burn::tensor::Device;
 use qtbench_agent::checkpoint;
 use qtbench_agent::{Method, QtConfig, QtTrainer, SamplerConfig, WindowBatch, WindowSampler};
@@ -240,11 +242,7 @@ fn training_does_not_depend_on_the_thread_count() {
     let config = tiny(Method::Qt, 14);
     let data = batches(14);
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        pool.install(|| {
+        common::on_threads(threads, || {
             let mut trainer = QtTrainer::new(config.clone(), 3, 2, &device);
             let metrics: Vec<_> = data.iter().map(|b| trainer.train_step(b)).collect();
             (metrics, act_of(&trainer, &data[0], &device))

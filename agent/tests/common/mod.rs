@@ -22,3 +22,12 @@ pub fn per_param<M: Module>(module: &M) -> Vec<Vec<f32>> {
     module.visit(&mut out);
     out.0
 }
+
+/// `work` on a rayon pool of `threads` threads (the tensor kernels split by its size).
+pub fn on_threads<R: Send>(threads: usize, work: impl FnOnce() -> R + Send) -> R {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap()
+        .install(work)
+}
