@@ -165,3 +165,32 @@ fn cql_learns_umaze_and_qdt_reuses_its_cql_stage() {
     eprintln!("QDT umaze-dense: last {qdt:.1}");
     assert!(qdt.is_finite());
 }
+
+#[test]
+fn a_device_this_build_lacks_is_refused_with_the_feature_to_enable() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |device: &str| {
+        Command::new(env!("CARGO_BIN_EXE_train"))
+            .args(["--dataset", "does-not-matter", "--device", device])
+            .arg("--out")
+            .arg(dir.path())
+            .output()
+            .unwrap()
+    };
+    #[cfg(not(feature = "cuda"))]
+    {
+        let o = run("cuda:1");
+        assert!(!o.status.success());
+        assert!(stderr(&o).contains("`cuda` feature"), "{}", stderr(&o));
+    }
+    let o = run("tpu");
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("unknown device `tpu`"),
+        "{}",
+        stderr(&o)
+    );
+    // The device is checked before the dataset is read.
+    let o = run("cpu");
+    assert!(stderr(&o).contains("loading dataset"), "{}", stderr(&o));
+}

@@ -252,11 +252,11 @@ impl CqlTrainer {
             alpha_optim: adam(),
             alpha_prime_optim: adam(),
             config,
+            side_pools: SidePools::for_device(&device),
             device,
             step: 0,
             state_dim,
             action_dim,
-            side_pools: SidePools::new(),
         }
     }
 

@@ -6,7 +6,7 @@
 //! threshold: the masks cost a few milliseconds per step, and a run stays reproducible from
 //! its seed without touching burn's process-wide generator.
 
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::{Device, Distribution, Shape, Tensor, TensorData};
 use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -33,10 +33,32 @@ impl DropoutRng {
             prob < 1.0,
             "dropout probability must be below 1, got {prob}"
         );
-        let shape = x.shape();
-        let mask = self.keep_mask(shape.num_elements(), prob);
-        let mask = Tensor::<D>::from_data(TensorData::new(mask, shape), &x.device());
+        let device = x.device();
+        let mask = if crate::devices::is_host(&device) {
+            let shape = x.shape();
+            let mask = self.keep_mask(shape.num_elements(), prob);
+            Tensor::<D>::from_data(TensorData::new(mask, shape), &device)
+        } else {
+            self.device_mask(x.shape(), prob, &device)
+        };
         x * mask
+    }
+
+    /// The mask drawn on `device` by its own generator, seeded from this stream, so that an
+    /// accelerator gets no host-to-device copy per layer and a run stays reproducible per
+    /// device and seed (the masks differ from the host's).
+    pub fn device_mask<const D: usize>(
+        &mut self,
+        shape: Shape,
+        prob: f64,
+        device: &Device,
+    ) -> Tensor<D> {
+        let _generator = crate::qt::device_rng_lock();
+        device.seed(self.rng.next_u64());
+        Tensor::<D>::random(shape, Distribution::Uniform(0.0, 1.0), device)
+            .greater_equal_elem(prob)
+            .float()
+            .mul_scalar(1.0 / (1.0 - prob))
     }
 
     /// `n` values, each 0 with probability `prob` and 1 / (1 − prob) otherwise. Each element
@@ -93,6 +115,24 @@ mod tests {
         let c = DropoutRng::seed_from_u64(2).keep_mask(1000, 0.5);
         assert_eq!(a, b);
         assert_ne!(a, c);
+    }
+
+    #[test]
+    fn device_drawn_masks_repeat_for_a_seed_and_keep_the_expected_fraction() {
+        let device = burn::tensor::Device::flex();
+        let draw = |seed: u64| {
+            DropoutRng::seed_from_u64(seed)
+                .device_mask::<2>(Shape::new([400, 500]), 0.1, &device)
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap()
+        };
+        let (a, b, c) = (draw(3), draw(3), draw(4));
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+        let kept = a.iter().filter(|&&m| m > 0.0).count() as f64 / a.len() as f64;
+        assert!((kept - 0.9).abs() < 0.003, "kept fraction {kept}");
+        assert!(a.iter().all(|&m| m == 0.0 || (m - 1.0 / 0.9).abs() < 1e-6));
     }
 
     #[test]

@@ -10,6 +10,7 @@ pub mod checkpoint;
 pub mod cql;
 pub mod critic;
 pub mod ctp;
+pub mod devices;
 pub mod diagnostics;
 pub mod dropout;
 pub mod eval;
@@ -28,6 +29,7 @@ pub mod transitions;
 
 pub use allocator::keep_freed_tensor_memory;
 pub use cql::{CqlConfig, CqlMetrics, CqlTrainer};
+pub use devices::DeviceChoice;
 pub use diagnostics::{CriticProbe, CriticReport};
 pub use eval::{evaluate, evaluate_actor, EvalConfig, EvalResult};
 pub use qt::{Method, QtConfig, QtTrainer, Selection, StepMetrics};

@@ -47,6 +47,21 @@ impl SidePools {
         Self { pools }
     }
 
+    /// No pools: [`SidePools::join`] runs both pieces in turn (an accelerator, where host
+    /// threads only queue kernels).
+    pub fn none() -> Self {
+        Self { pools: None }
+    }
+
+    /// Pools for work on `device`: two on a host device, none on an accelerator.
+    pub fn for_device(device: &burn::tensor::Device) -> Self {
+        if crate::devices::is_host(device) {
+            Self::new()
+        } else {
+            Self::none()
+        }
+    }
+
     /// `(a(), b())`, side by side when there are two pools.
     pub fn join<RA: Send, RB: Send>(
         &self,

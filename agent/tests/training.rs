@@ -3,40 +3,11 @@
 
 mod common;
 
+use common::{act_of, synthetic};
+
 use burn::tensor::Device;
 use qtbench_agent::checkpoint;
 use qtbench_agent::{Method, QtConfig, QtTrainer, SamplerConfig, WindowBatch, WindowSampler};
-use qtbench_datasets::Transitions;
-
-/// 40 trajectories of 12 steps in a 3-D state space; the behaviour action is a fixed linear
-/// function of the state, the reward favours large first state components.
-fn synthetic() -> (Transitions, Vec<std::ops::Range<usize>>) {
-    let mut data = Transitions::new(3, 2);
-    let mut ranges = Vec::new();
-    for traj in 0..40 {
-        let start = data.len();
-        for t in 0..12 {
-            let x = [
-                (traj as f32 * 0.3 + t as f32 * 0.1).sin(),
-                (t as f32 * 0.5).cos(),
-                traj as f32 / 40.0,
-            ];
-            let a = [
-                (0.8 * x[0] - 0.3 * x[1]).tanh(),
-                (0.5 * x[2] + 0.2 * x[1]).tanh(),
-            ];
-            data.observations.extend(x);
-            data.next_observations.extend(x);
-            data.actions.extend(a);
-            data.rewards.push(x[0] + 1.0);
-            data.terminals.push(t == 11 && traj % 2 == 0);
-            data.timeouts.push(t == 11 && traj % 2 == 1);
-            data.goal_switches.push(false);
-        }
-        ranges.push(start..data.len());
-    }
-    (data, ranges)
-}
 
 fn sampler(k: usize) -> WindowSampler {
     let (data, ranges) = synthetic();
@@ -176,15 +147,6 @@ fn the_optional_next_state_loss_is_trained_and_off_by_default() {
         head > 0.0 && tail < 0.5 * head,
         "next-state loss {head} -> {tail}"
     );
-}
-
-fn act_of(trainer: &QtTrainer, probe: &WindowBatch, device: &Device) -> Vec<f32> {
-    let (policy, _) = trainer.inference_models();
-    qtbench_agent::qt::BatchTensors::new(probe, device)
-        .predict_with(&policy)
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap()
 }
 
 #[test]

@@ -14,6 +14,7 @@ use clap::Parser;
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use qtbench::ablate::report::{self, RunRecord};
 use qtbench::ablate::{self as plan, Preset, Run, Table, PRESET_NAMES, TABLE_NAMES};
+use qtbench_agent::DeviceChoice;
 use qtbench_datasets::format::write_atomic;
 
 /// Run one of the paper's ablation tables (or `list` them, or `report` one).
@@ -57,10 +58,18 @@ struct Args {
     /// `<table>/<row>/<column>/s<seed>/…`.
     #[arg(long, value_name = "FILE.rrd")]
     record: Option<PathBuf>,
+    /// Where every run computes (`train --device`): cpu, ndarray, cuda[:N], vulkan[:N] or
+    /// vulkan:cpu; all but cpu need qtbench built with the cargo feature of that name.
+    #[arg(long, default_value = "cpu", value_parser = parse_device)]
+    device: DeviceChoice,
     #[arg(long, default_value = "results")]
     results: PathBuf,
     #[arg(long, default_value = "data")]
     data: PathBuf,
+}
+
+fn parse_device(text: &str) -> Result<DeviceChoice, String> {
+    text.parse()
 }
 
 fn main() -> Result<()> {
@@ -81,6 +90,10 @@ fn main() -> Result<()> {
         }
         name => {
             let table = plan::table(name).map_err(|e| anyhow!(e))?;
+            if !args.collect_only {
+                // A device this build or machine cannot open fails here, not in every run.
+                args.device.device().map_err(|e| anyhow!(e))?;
+            }
             run_table(&args, &table, &preset)?;
             if args.collect_only {
                 return Ok(());
@@ -260,6 +273,7 @@ fn steps_done(log: &Path) -> Option<u64> {
 struct Job<'a> {
     table: &'a Table,
     preset: &'a Preset,
+    device: DeviceChoice,
     run: Run,
     manifest: qtbench_datasets::Manifest,
     dataset_dir: PathBuf,
@@ -320,6 +334,7 @@ fn run_table(args: &Args, table: &Table, preset: &Preset) -> Result<()> {
             Job {
                 table,
                 preset,
+                device: args.device,
                 manifest: manifests[dataset].clone(),
                 dataset_dir: plan::dataset_dir(&args.data, preset, dataset),
                 run,
@@ -406,6 +421,10 @@ fn execute(
         cache,
         job.manifest.reference_scores.expert,
     );
+    let mut args = args;
+    if job.device != DeviceChoice::Cpu {
+        args.extend(["--device".to_string(), job.device.to_string()]);
+    }
     let log = fs::File::create(out.join("train.log"))?;
     let start = Instant::now();
     let mut child = Command::new(sibling("train")?)

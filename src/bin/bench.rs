@@ -8,8 +8,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use qtbench_agent::{
-    evaluate, CqlConfig, CqlTrainer, EvalConfig, Method, QtConfig, QtTrainer, SamplerConfig,
-    Selection, StateNormalizer, TransitionSampler, WindowSampler,
+    evaluate, CqlConfig, CqlTrainer, DeviceChoice, EvalConfig, Method, QtConfig, QtTrainer,
+    SamplerConfig, Selection, StateNormalizer, TransitionSampler, WindowSampler,
 };
 use qtbench_envs::maze2d::{implicit_damped_velocity, ACTUATOR_GEAR, DT, LAYOUT_NAMES, MAX_SPEED};
 use qtbench_envs::{make_maze2d, Env};
@@ -30,6 +30,10 @@ struct Args {
     /// Where setup.sh put the QT and CORL checkouts.
     #[arg(long, global = true, default_value = "~/.cache/qtbench-anchors")]
     anchor_root: String,
+    /// Where `train` and `eval` compute: cpu (burn-flex), ndarray, cuda[:N], vulkan[:N] or
+    /// vulkan:cpu; all but cpu need qtbench built with the cargo feature of that name.
+    #[arg(long, global = true, default_value = "cpu", value_parser = parse_device)]
+    device: DeviceChoice,
     #[command(subcommand)]
     what: What,
 }
@@ -193,8 +197,13 @@ enum What {
     },
 }
 
+fn parse_device(text: &str) -> Result<DeviceChoice, String> {
+    text.parse()
+}
+
 fn main() -> Result<()> {
     let args = Args::parse();
+    let open = |choice: DeviceChoice| choice.device().map_err(|e| anyhow::anyhow!(e));
     let anchors = Anchors::new(args.anchors, &args.anchor_root)?;
     match args.what {
         What::Envs {
@@ -213,15 +222,22 @@ fn main() -> Result<()> {
             configs,
             malloc_defaults,
             outside_pool,
-        } => bench_train(
-            steps,
-            &threads,
-            &configs,
-            malloc_defaults,
-            outside_pool,
-            anchors.as_ref(),
-        ),
-        What::Eval { episodes } => qtbench_agent::on_tensor_threads(|| bench_eval(episodes)),
+        } => {
+            open(args.device)?;
+            bench_train(
+                steps,
+                &threads,
+                &configs,
+                malloc_defaults,
+                outside_pool,
+                args.device,
+                anchors.as_ref(),
+            )
+        }
+        What::Eval { episodes } => {
+            let device = open(args.device)?;
+            qtbench_agent::on_tensor_threads(|| bench_eval(episodes, &device))
+        }
         What::TrainOne {
             config,
             steps,
@@ -231,10 +247,11 @@ fn main() -> Result<()> {
             if !malloc_defaults {
                 qtbench_agent::keep_freed_tensor_memory();
             }
+            let device = open(args.device)?;
             if outside_pool {
-                train_one(&config, steps)
+                train_one(&config, steps, &device)
             } else {
-                qtbench_agent::on_tensor_threads(|| train_one(&config, steps))
+                qtbench_agent::on_tensor_threads(|| train_one(&config, steps, &device))
             }
         }
     }
@@ -411,10 +428,16 @@ fn bench_locomotion(
 
 /// Config A or B of the training benchmark, on maze2d's dimensions (state 4, action 2).
 fn bench_config(name: &str) -> Result<QtConfig> {
+    if name == "paper" {
+        // The paper preset: d 256, 4 layers, 4 heads, K 20, batch 256, critics 3×256.
+        return Ok(QtConfig::for_method(Method::Qt)
+            .with_ema_start(0)
+            .with_ema_every(1));
+    }
     let (hidden, layers, context) = match name {
         "a" => (128, 3, 20),
         "b" => (64, 2, 10),
-        other => anyhow::bail!("unknown config `{other}`; known: a, b, cql"),
+        other => anyhow::bail!("unknown config `{other}`; known: a, b, paper, cql"),
     };
     Ok(QtConfig::cpu_small(Method::Qt)
         .with_hidden(hidden)
@@ -472,11 +495,10 @@ fn cql_step_flops(c: &CqlConfig, state_dim: usize, action_dim: usize) -> f64 {
 
 /// GFLOP/s of burn's matmul on this thread count, best of 5: the [31·256, 256] × [256, 256]
 /// product that dominates a CQL step, as the machine's practical GEMM peak for its shapes.
-fn gemm_peak() -> f64 {
-    let device = burn::tensor::Device::flex();
+fn gemm_peak(device: &burn::tensor::Device) -> f64 {
     let (m, k, n) = (31 * 256, 256, 256);
-    let x = burn::tensor::Tensor::<2>::ones([m, k], &device);
-    let w = burn::tensor::Tensor::<2>::ones([k, n], &device);
+    let x = burn::tensor::Tensor::<2>::ones([m, k], device);
+    let w = burn::tensor::Tensor::<2>::ones([k, n], device);
     let mut best = f64::INFINITY;
     for _ in 0..5 {
         let start = Instant::now();
@@ -488,7 +510,7 @@ fn gemm_peak() -> f64 {
     2.0 * (m * k * n) as f64 / best / 1e9
 }
 
-fn train_one_cql(steps: usize) -> Result<()> {
+fn train_one_cql(steps: usize, device: &burn::tensor::Device) -> Result<()> {
     let (s, a) = (17, 6);
     let config = CqlConfig::new();
     let mut data = qtbench_datasets::Transitions::new(s, a);
@@ -509,7 +531,7 @@ fn train_one_cql(steps: usize) -> Result<()> {
     let batches: Vec<_> = (0..steps + 3)
         .map(|_| sampler.sample(&mut rng, config.batch_size))
         .collect();
-    let mut trainer = CqlTrainer::new(config.clone(), s, a, &burn::tensor::Device::flex());
+    let mut trainer = CqlTrainer::new(config.clone(), s, a, device);
     for b in &batches[..3] {
         trainer.train_step(b);
     }
@@ -519,15 +541,18 @@ fn train_one_cql(steps: usize) -> Result<()> {
     }
     let ms = start.elapsed().as_secs_f64() * 1e3 / steps as f64;
     let flops = cql_step_flops(&config, s, a);
-    println!("{ms} {flops} {flops} {}", gemm_peak());
+    println!("{ms} {flops} {flops} {}", gemm_peak(device));
     Ok(())
 }
 
-fn train_one(name: &str, steps: usize) -> Result<()> {
+fn train_one(name: &str, steps: usize, device: &burn::tensor::Device) -> Result<()> {
     if name == "cql" {
-        return train_one_cql(steps);
+        return train_one_cql(steps, device);
     }
-    let config = bench_config(name)?;
+    let mut config = bench_config(name)?;
+    if !qtbench_agent::devices::is_host(device) {
+        config = config.with_micro_batches(1);
+    }
     let mut data = qtbench_datasets::Transitions::new(4, 2);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut ranges = Vec::new();
@@ -560,7 +585,7 @@ fn train_one(name: &str, steps: usize) -> Result<()> {
     let batches: Vec<_> = (0..steps + 3)
         .map(|_| sampler.sample(config.batch_size))
         .collect();
-    let mut trainer = QtTrainer::new(config.clone(), 4, 2, &burn::tensor::Device::flex());
+    let mut trainer = QtTrainer::new(config.clone(), 4, 2, device);
     for b in &batches[..3] {
         trainer.train_step(b);
     }
@@ -570,7 +595,7 @@ fn train_one(name: &str, steps: usize) -> Result<()> {
     }
     let ms = start.elapsed().as_secs_f64() * 1e3 / steps as f64;
     let (model, executed) = step_flops(&config, 4, 2);
-    println!("{ms} {model} {executed} {}", gemm_peak());
+    println!("{ms} {model} {executed} {}", gemm_peak(device));
     Ok(())
 }
 
@@ -580,6 +605,7 @@ fn bench_train(
     configs: &[String],
     malloc_defaults: bool,
     outside_pool: bool,
+    device: DeviceChoice,
     anchors: Option<&Anchors>,
 ) -> Result<()> {
     let exe = std::env::current_exe()?;
@@ -596,6 +622,8 @@ fn bench_train(
                 let mut args = vec!["train-one", "--config", name];
                 let steps = steps.to_string();
                 args.extend(["--steps", &steps]);
+                let device_name = device.to_string();
+                args.extend(["--device", &device_name]);
                 if malloc_defaults {
                     args.push("--malloc-defaults");
                 }
@@ -650,9 +678,9 @@ fn bench_train(
     Ok(())
 }
 
-fn bench_eval(episodes: usize) -> Result<()> {
+fn bench_eval(episodes: usize, device: &burn::tensor::Device) -> Result<()> {
     qtbench_agent::keep_freed_tensor_memory();
-    let device = burn::tensor::Device::flex();
+    let device = device.clone();
     let config = QtConfig::cpu_small(Method::Qt);
     let env_id = "maze2d-umaze-v1";
     let env = qtbench_envs::make(env_id)?;

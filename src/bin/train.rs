@@ -16,8 +16,8 @@ use qtbench_agent::presets::{cql_hyperparameters, task_hyperparameters};
 use qtbench_agent::qdt::{relabel_returns, state_values};
 use qtbench_agent::targets::TargetKind;
 use qtbench_agent::{
-    evaluate, evaluate_actor, CqlConfig, CqlTrainer, CriticProbe, EvalConfig, EvalResult, Method,
-    QtConfig, QtTrainer, Selection, TransitionSampler, WindowSampler,
+    evaluate, evaluate_actor, CqlConfig, CqlTrainer, CriticProbe, DeviceChoice, EvalConfig,
+    EvalResult, Method, QtConfig, QtTrainer, Selection, TransitionSampler, WindowSampler,
 };
 use qtbench_datasets::format::{sha256_hex, write_atomic};
 use qtbench_datasets::{Dataset, Manifest};
@@ -87,6 +87,13 @@ struct Args {
     /// Dataset directory written by `collect` (e.g. data/maze2d-umaze-v1).
     #[arg(long)]
     dataset: PathBuf,
+    /// Where to compute: cpu (burn-flex), ndarray (the deprecated burn-ndarray, for
+    /// comparison), cuda[:N], vulkan[:N] or vulkan:cpu (a software Vulkan such as Mesa's
+    /// lavapipe). All but cpu need qtbench built with the cargo feature of that name. Off the
+    /// host, the policy learns on one batch (no micro-batches) and dropout masks are drawn on
+    /// the device; results are reproducible per device and seed.
+    #[arg(long, default_value = "cpu", value_parser = parse_device)]
+    device: DeviceChoice,
     /// qt, dt, bc, cql or qdt. DT and BC (and QDT's DT) train as the Decision Transformer
     /// paper does: AdamW lr 1e-4, weight decay 1e-4, grad-norm clip 0.25, linear warm-up over
     /// 10k steps (a tenth of the run below 100k steps), then a constant rate. QT: the official
@@ -183,6 +190,10 @@ struct RunSummary {
     train_seconds: f64,
 }
 
+fn parse_device(text: &str) -> Result<DeviceChoice, String> {
+    text.parse()
+}
+
 fn config_from(args: &Args, manifest: &Manifest) -> Result<QtConfig> {
     let method = args
         .method
@@ -227,6 +238,10 @@ fn config_from(args: &Args, manifest: &Manifest) -> Result<QtConfig> {
     }
     if let Some(v) = args.context {
         config = config.with_context(v);
+    }
+    // Micro-batches pay off on host threads; on an accelerator the batch runs whole.
+    if !args.device.is_host() {
+        config = config.with_micro_batches(1);
     }
     if let Some(v) = args.micro_batches {
         config = config.with_micro_batches(v);
@@ -424,9 +439,10 @@ impl TransformerLearner {
         episodes: usize,
         ckpt_dir: &Path,
         restart: bool,
+        device: &Device,
     ) -> Result<(Self, Option<RunSummary>)> {
         let manifest = dataset.manifest.clone();
-        let device = Device::flex();
+        let device = device.clone();
         let (s, a) = (manifest.observation_dim, manifest.action_dim);
         let (trainer, summary) = if ckpt_dir.exists() && !restart {
             let (trainer, summary) = checkpoint::load(config, s, a, &device, ckpt_dir)?;
@@ -560,9 +576,10 @@ impl CqlLearner {
         episodes: usize,
         ckpt_dir: &Path,
         restart: bool,
+        device: &Device,
     ) -> Result<(Self, Option<RunSummary>)> {
         let manifest = dataset.manifest.clone();
-        let device = Device::flex();
+        let device = device.clone();
         let (s, a) = (manifest.observation_dim, manifest.action_dim);
         let (trainer, summary) = if ckpt_dir.exists() && !restart {
             let (trainer, summary) = checkpoint::load_cql(config, s, a, &device, ckpt_dir)?;
@@ -860,15 +877,21 @@ fn cql_stage(
     config: &CqlConfig,
     record: Option<&Path>,
     restart: bool,
+    device: &Device,
 ) -> Result<(PathBuf, RunSummary)> {
     let manifest = &dataset.manifest;
     let eval_every = args.eval_every.unwrap_or((config.steps / 5).max(1));
-    let key = serde_json::json!({
+    let mut key = serde_json::json!({
         "dataset_sha256": manifest.sha256,
         "config": config,
         "eval_episodes": args.eval_episodes,
         "eval_every": eval_every,
     });
+    // Results are reproducible per device: a stage trained elsewhere is another stage (cpu
+    // stays out of the key, which keeps the keys of stages trained before `--device`).
+    if args.device != DeviceChoice::Cpu {
+        key["device"] = serde_json::json!(args.device.to_string());
+    }
     let key = &sha256_hex(key.to_string().as_bytes())[..16];
     let dir = args
         .cache_dir
@@ -902,6 +925,7 @@ fn cql_stage(
         args.eval_episodes,
         &dir.join("checkpoint"),
         restart,
+        device,
     )
     .with_context(|| resume_hint(&dir))?;
     let summary = start_summary(
@@ -919,7 +943,10 @@ fn cql_stage(
         steps: config.steps,
         eval_every,
         config: serde_json::to_value(config)?,
-        extra: serde_json::json!({ "dataset_sha256": manifest.sha256 }),
+        extra: serde_json::json!({
+            "dataset_sha256": manifest.sha256,
+            "device": args.device.to_string(),
+        }),
         record,
         rtg_targets: Vec::new(),
     };
@@ -928,7 +955,12 @@ fn cql_stage(
 }
 
 /// QDT's returns-to-go from the finished CQL stage in `stage` (cached there).
-fn relabelled_returns(stage: &Path, dataset: &Dataset, config: &CqlConfig) -> Result<Vec<f32>> {
+fn relabelled_returns(
+    stage: &Path,
+    dataset: &Dataset,
+    config: &CqlConfig,
+    device: &Device,
+) -> Result<Vec<f32>> {
     let path = stage.join("relabelled_rtg.f32le");
     let n = dataset.transitions.len();
     if let Ok(bytes) = fs::read(&path) {
@@ -939,13 +971,12 @@ fn relabelled_returns(stage: &Path, dataset: &Dataset, config: &CqlConfig) -> Re
                 .collect());
         }
     }
-    let device = Device::flex();
     let (s, a) = (
         dataset.manifest.observation_dim,
         dataset.manifest.action_dim,
     );
     let (trainer, _): (CqlTrainer, RunSummary) =
-        checkpoint::load_cql(config, s, a, &device, &stage.join("checkpoint"))
+        checkpoint::load_cql(config, s, a, device, &stage.join("checkpoint"))
             .with_context(|| format!("loading the CQL stage in {}", stage.display()))?;
     let (actor, critic) = trainer.inference_models();
     let sampler = TransitionSampler::new(&dataset.transitions, config.delayed_reward);
@@ -957,7 +988,7 @@ fn relabelled_returns(stage: &Path, dataset: &Dataset, config: &CqlConfig) -> Re
         s,
         QDT_VALUE_SAMPLES,
         config.seed ^ 0x0d7_5a3e,
-        &device,
+        device,
     );
     let rtg = relabel_returns(
         &dataset.transitions.rewards,
@@ -1015,6 +1046,7 @@ fn main() -> Result<()> {
 }
 
 fn run(args: Args) -> Result<()> {
+    let device = args.device.device().map_err(|e| anyhow::anyhow!(e))?;
     let dataset = qtbench_datasets::load(&args.dataset)
         .with_context(|| format!("loading dataset {}", args.dataset.display()))?;
     let manifest = dataset.manifest.clone();
@@ -1036,6 +1068,7 @@ fn run(args: Args) -> Result<()> {
             &config,
             args.record.as_deref(),
             args.restart,
+            &device,
         )?;
         if stage != out {
             for name in ["result.json", "log.jsonl"] {
@@ -1050,8 +1083,8 @@ fn run(args: Args) -> Result<()> {
     let config = config_from(&args, &manifest)?;
     let (relabelled, extra) = if args.method == Algorithm::Qdt {
         let cql = cql_config_from(&args, &manifest, args.cql_steps.or(args.steps))?;
-        let (stage, _) = cql_stage(&args, &dataset, &cql, None, false)?;
-        let rtg = relabelled_returns(&stage, &dataset, &cql)?;
+        let (stage, _) = cql_stage(&args, &dataset, &cql, None, false, &device)?;
+        let rtg = relabelled_returns(&stage, &dataset, &cql, &device)?;
         let raised = raised_returns(&dataset, &rtg);
         eprintln!(
             "QDT: the CQL value raised {} of {} returns-to-go (mean raise of those {:.2})",
@@ -1069,6 +1102,8 @@ fn run(args: Args) -> Result<()> {
     } else {
         (None, serde_json::json!({}))
     };
+    let mut extra = extra;
+    extra["device"] = serde_json::json!(args.device.to_string());
     let (mut learner, resumed) = TransformerLearner::open(
         &config,
         &dataset,
@@ -1076,6 +1111,7 @@ fn run(args: Args) -> Result<()> {
         args.eval_episodes,
         &out.join("checkpoint"),
         args.restart,
+        &device,
     )
     .with_context(|| resume_hint(&out))?;
     let summary = start_summary(

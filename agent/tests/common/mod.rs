@@ -31,3 +31,47 @@ pub fn on_threads<R: Send>(threads: usize, work: impl FnOnce() -> R + Send) -> R
         .unwrap()
         .install(work)
 }
+
+/// The policy's (inference copy's) actions on `probe`, flat.
+pub fn act_of(
+    trainer: &qtbench_agent::QtTrainer,
+    probe: &qtbench_agent::WindowBatch,
+    device: &burn::tensor::Device,
+) -> Vec<f32> {
+    let (policy, _) = trainer.inference_models();
+    qtbench_agent::qt::BatchTensors::new(probe, device)
+        .predict_with(&policy)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap()
+}
+
+/// 40 trajectories of 12 steps in a 3-D state space; the behaviour action is a fixed linear
+/// function of the state, the reward favours large first state components.
+pub fn synthetic() -> (qtbench_datasets::Transitions, Vec<std::ops::Range<usize>>) {
+    let mut data = qtbench_datasets::Transitions::new(3, 2);
+    let mut ranges = Vec::new();
+    for traj in 0..40 {
+        let start = data.len();
+        for t in 0..12 {
+            let x = [
+                (traj as f32 * 0.3 + t as f32 * 0.1).sin(),
+                (t as f32 * 0.5).cos(),
+                traj as f32 / 40.0,
+            ];
+            let a = [
+                (0.8 * x[0] - 0.3 * x[1]).tanh(),
+                (0.5 * x[2] + 0.2 * x[1]).tanh(),
+            ];
+            data.observations.extend(x);
+            data.next_observations.extend(x);
+            data.actions.extend(a);
+            data.rewards.push(x[0] + 1.0);
+            data.terminals.push(t == 11 && traj % 2 == 0);
+            data.timeouts.push(t == 11 && traj % 2 == 1);
+            data.goal_switches.push(false);
+        }
+        ranges.push(start..data.len());
+    }
+    (data, ranges)
+}

@@ -1,0 +1,105 @@
+//! The same training on another backend (`--device`): built only with one of the features
+//! `ndarray`, `vulkan`, `cuda`. The device is `QTBENCH_TEST_DEVICE` (e.g. `vulkan:cpu` on
+//! Mesa's lavapipe), else the first one compiled in.
+#![cfg(any(feature = "ndarray", feature = "vulkan", feature = "cuda"))]
+
+mod common;
+
+use common::act_of as actions;
+
+use burn::tensor::Device;
+use qtbench_agent::{checkpoint, DeviceChoice};
+use qtbench_agent::{Method, QtConfig, QtTrainer, SamplerConfig, WindowBatch, WindowSampler};
+
+fn other_device() -> (DeviceChoice, Device) {
+    let name = std::env::var("QTBENCH_TEST_DEVICE").unwrap_or_else(|_| {
+        if cfg!(feature = "ndarray") {
+            "ndarray".into()
+        } else if cfg!(feature = "vulkan") {
+            "vulkan:cpu".into()
+        } else {
+            "cuda".into()
+        }
+    });
+    let choice: DeviceChoice = name.parse().unwrap();
+    let device = choice.device().unwrap_or_else(|e| panic!("{e}"));
+    (choice, device)
+}
+
+/// Windows of the training tests' synthetic dataset.
+fn batches(n: usize) -> Vec<WindowBatch> {
+    let (data, ranges) = common::synthetic();
+    let config = SamplerConfig {
+        context: 4,
+        rtg_scale: 10.0,
+        max_timestep: 100,
+        timeouts_are_terminal: false,
+    };
+    let mut sampler = WindowSampler::from_transitions(&data, ranges, config, 0);
+    (0..n).map(|_| sampler.sample(16)).collect()
+}
+
+/// Losses and actions agree with the CPU backend's within float tolerance (no dropout: the
+/// masks are drawn differently off the host), and a CPU checkpoint loads on the device.
+#[test]
+fn qt_trains_on_the_other_device_as_on_the_cpu_and_loads_its_checkpoints() {
+    let (choice, device) = other_device();
+    let cpu = Device::flex();
+    let config = QtConfig::cpu_small(Method::Qt)
+        .with_hidden(32)
+        .with_critic_hidden(32)
+        .with_context(4)
+        .with_batch_size(16)
+        .with_micro_batches(1)
+        .with_dropout(0.0)
+        .with_steps(8)
+        .with_ema_start(2)
+        .with_seed(3)
+        .normalized();
+    let data = batches(8);
+    let mut on_cpu = QtTrainer::new(config.clone(), 3, 2, &cpu);
+    let dir = tempfile::tempdir().unwrap();
+    checkpoint::save(&on_cpu, &0u8, &dir.path().join("start")).unwrap();
+    let (mut on_device, _): (QtTrainer, u8) =
+        checkpoint::load(&config, 3, 2, &device, &dir.path().join("start")).unwrap();
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-3 * (1.0 + a.abs().max(b.abs()));
+    for batch in &data {
+        let (m, n) = (on_cpu.train_step(batch), on_device.train_step(batch));
+        for (name, a, b) in [
+            ("bc_loss", m.bc_loss, n.bc_loss),
+            ("critic_loss", m.critic_loss, n.critic_loss),
+            ("mean_q", m.mean_q, n.mean_q),
+        ] {
+            assert!(
+                close(a, b),
+                "{choice}, step {}: {name} {a} on cpu, {b}",
+                m.step
+            );
+        }
+    }
+    let (a, b) = (
+        actions(&on_cpu, &data[0], &cpu),
+        actions(&on_device, &data[0], &device),
+    );
+    let worst = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    };
+    assert!(
+        worst(&a, &b) < 1e-3,
+        "{choice}: actions differ by up to {}",
+        worst(&a, &b)
+    );
+    // And back: the device's checkpoint loads on the CPU with the same actions.
+    checkpoint::save(&on_device, &0u8, &dir.path().join("end")).unwrap();
+    let (back, _): (QtTrainer, u8) =
+        checkpoint::load(&config, 3, 2, &cpu, &dir.path().join("end")).unwrap();
+    let back = actions(&back, &data[0], &cpu);
+    assert!(
+        worst(&back, &b) < 1e-4,
+        "{choice}: reloaded on the cpu, {}",
+        worst(&back, &b)
+    );
+}
