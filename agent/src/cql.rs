@@ -396,7 +396,7 @@ impl CqlTrainer {
             c.cql_alpha
         };
         // Each critic's loss MSE_i + weight·gap_i involves only its own parameters, so each
-        // runs on its own autodiff graph, side by side with the other and with the actor.
+        // runs on its own autodiff graph, side by side with the other (after the actor).
         let critic_branch = |q: &QNetwork| {
             let q = q.clone().fork(&device);
             let values = q.forward(all_states.clone(), all_actions.clone());
