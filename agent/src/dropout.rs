@@ -4,7 +4,9 @@
 //! was 17 % of a QT training step on the CPU (profile in the agent speed notes). Here one
 //! ChaCha8 stream per training step yields 16 bits per element, compared against an integer
 //! threshold: the masks cost a few milliseconds per step, and a run stays reproducible from
-//! its seed without touching burn's process-wide generator.
+//! its seed without touching burn's process-wide generator. Off the host (`--device cuda`,
+//! `vulkan`) the masks are drawn on the device instead ([`DropoutRng::device_mask`]), so no
+//! mask crosses to the accelerator.
 
 use burn::tensor::{Device, Distribution, Shape, Tensor, TensorData};
 use rand::{RngCore, SeedableRng};
