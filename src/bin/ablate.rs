@@ -60,16 +60,12 @@ struct Args {
     record: Option<PathBuf>,
     /// Where every run computes (`train --device`): cpu, ndarray, cuda[:N], vulkan[:N] or
     /// vulkan:cpu; all but cpu need qtbench built with the cargo feature of that name.
-    #[arg(long, default_value = "cpu", value_parser = parse_device)]
+    #[arg(long, default_value = "cpu")]
     device: DeviceChoice,
     #[arg(long, default_value = "results")]
     results: PathBuf,
     #[arg(long, default_value = "data")]
     data: PathBuf,
-}
-
-fn parse_device(text: &str) -> Result<DeviceChoice, String> {
-    text.parse()
 }
 
 fn main() -> Result<()> {

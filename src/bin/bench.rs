@@ -32,7 +32,7 @@ struct Args {
     anchor_root: String,
     /// Where `train` and `eval` compute: cpu (burn-flex), ndarray, cuda[:N], vulkan[:N] or
     /// vulkan:cpu; all but cpu need qtbench built with the cargo feature of that name.
-    #[arg(long, global = true, default_value = "cpu", value_parser = parse_device)]
+    #[arg(long, global = true, default_value = "cpu")]
     device: DeviceChoice,
     #[command(subcommand)]
     what: What,
@@ -195,10 +195,6 @@ enum What {
         #[arg(long)]
         outside_pool: bool,
     },
-}
-
-fn parse_device(text: &str) -> Result<DeviceChoice, String> {
-    text.parse()
 }
 
 fn main() -> Result<()> {

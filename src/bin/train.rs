@@ -92,7 +92,7 @@ struct Args {
     /// lavapipe). All but cpu need qtbench built with the cargo feature of that name. Off the
     /// host, the policy learns on one batch (no micro-batches) and dropout masks are drawn on
     /// the device; results are reproducible per device and seed.
-    #[arg(long, default_value = "cpu", value_parser = parse_device)]
+    #[arg(long, default_value = "cpu")]
     device: DeviceChoice,
     /// qt, dt, bc, cql or qdt. DT and BC (and QDT's DT) train as the Decision Transformer
     /// paper does: AdamW lr 1e-4, weight decay 1e-4, grad-norm clip 0.25, linear warm-up over
@@ -188,10 +188,6 @@ struct RunSummary {
     /// reports it; labelled as such).
     best: Option<(usize, EvalResult)>,
     train_seconds: f64,
-}
-
-fn parse_device(text: &str) -> Result<DeviceChoice, String> {
-    text.parse()
 }
 
 fn config_from(args: &Args, manifest: &Manifest) -> Result<QtConfig> {
