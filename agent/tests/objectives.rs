@@ -282,6 +282,17 @@ fn task_hyperparameters_follow_tables_9_and_10() {
             );
             assert_eq!(hyper.delayed_reward, delayed, "{dataset}");
         }
+        // Either marker alone makes a dataset delayed: a relabelled manifest under a plain id,
+        // and a `-delayed` env id whose manifest does not record the relabel.
+        let mut relabelled_only = manifest(dataset, false, 1000.0);
+        relabelled_only.reward_relabel = RewardRelabel::Delayed;
+        let mut id_only = manifest(dataset, true, 1000.0);
+        id_only.reward_relabel = RewardRelabel::None;
+        for (marker, one_marker) in [("relabel", relabelled_only), ("env id", id_only)] {
+            let hyper = task_hyperparameters(&one_marker);
+            assert!(hyper.delayed_reward, "{dataset}: {marker} alone");
+            assert_eq!(hyper.eta, SPARSE_REWARD_ETA, "{dataset}: {marker} alone");
+        }
     }
     assert_eq!(SPARSE_REWARD_ETA, 0.01);
 }
@@ -329,6 +340,13 @@ fn learning_rate_schedules_and_optimisers_per_method() {
             .with_baseline_optimisation();
         assert_eq!(long.warmup_steps, 10_000);
     }
+}
+
+#[test]
+fn micro_batches_run_on_host_threads_only() {
+    let config = QtConfig::cpu_small(Method::Qt).with_micro_batches(3);
+    assert_eq!(config.clone().placed_on_host(true).micro_batches, 3);
+    assert_eq!(config.placed_on_host(false).micro_batches, 1);
 }
 
 #[test]
