@@ -310,6 +310,16 @@ impl QtConfig {
             .with_warmup_steps(warmup.max(1))
             .with_lr_decay(false)
     }
+
+    /// The per-device choices of one config: micro-batches pay off on host threads only, so
+    /// on an accelerator the batch runs whole.
+    pub fn placed_on_host(self, host: bool) -> Self {
+        if host {
+            self
+        } else {
+            self.with_micro_batches(1)
+        }
+    }
 }
 
 /// Decision Transformer's warm-up and run length (10 iterations of 10k steps).

@@ -545,10 +545,7 @@ fn train_one(name: &str, steps: usize, device: &burn::tensor::Device) -> Result<
     if name == "cql" {
         return train_one_cql(steps, device);
     }
-    let mut config = bench_config(name)?;
-    if !qtbench_agent::devices::is_host(device) {
-        config = config.with_micro_batches(1);
-    }
+    let config = bench_config(name)?.placed_on_host(qtbench_agent::devices::is_host(device));
     let mut data = qtbench_datasets::Transitions::new(4, 2);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut ranges = Vec::new();

@@ -235,10 +235,7 @@ fn config_from(args: &Args, manifest: &Manifest) -> Result<QtConfig> {
     if let Some(v) = args.context {
         config = config.with_context(v);
     }
-    // Micro-batches pay off on host threads; on an accelerator the batch runs whole.
-    if !args.device.is_host() {
-        config = config.with_micro_batches(1);
-    }
+    config = config.placed_on_host(args.device.is_host());
     if let Some(v) = args.micro_batches {
         config = config.with_micro_batches(v);
     }
