@@ -146,3 +146,29 @@ fn a_table_killed_mid_way_completes_on_a_rerun_without_redoing_finished_runs() {
         assert_eq!(&all[name], bytes, "{name} was redone");
     }
 }
+
+#[test]
+fn the_help_and_an_unknown_table_error_name_every_table() {
+    let help = Command::new(env!("CARGO_BIN_EXE_ablate"))
+        .arg("--help")
+        .output()
+        .unwrap();
+    assert!(help.status.success(), "{}", stderr(&help));
+    let help = String::from_utf8_lossy(&help.stdout);
+    let unknown = Command::new(env!("CARGO_BIN_EXE_ablate"))
+        .arg("no-such-table")
+        .output()
+        .unwrap();
+    assert!(!unknown.status.success());
+    let unknown = stderr(&unknown);
+    for name in qtbench::ablate::tables::TABLE_NAMES {
+        assert!(
+            help.contains(name),
+            "--help does not name `{name}`:\n{help}"
+        );
+        assert!(
+            unknown.contains(name),
+            "the error does not name `{name}`:\n{unknown}"
+        );
+    }
+}

@@ -27,7 +27,7 @@ use qtbench_datasets::format::write_atomic;
 #[derive(Debug, Parser)]
 #[command(version, about, long_about)]
 struct Args {
-    /// A table (stitching, sparse-reward, eta, horizon, rtg), `list`, or `report`.
+    /// A table (stitching, sparse-reward, components, eta, horizon, rtg), `list`, or `report`.
     #[arg(value_name = "TABLE | list | report")]
     what: String,
     /// With `report` (and `list`): the table.
