@@ -131,6 +131,63 @@ fn the_actor_step_climbs_the_critic_and_reports_the_normalised_q_term() {
     assert!(moved > 1e-4, "the policy did not move ({moved})");
 }
 
+#[test]
+fn the_reported_critic_loss_is_both_critics_weighted_squared_error_before_the_step() {
+    let device = Device::flex();
+    let data = trajectories(20, 10, |traj, t| (traj % 3) as f32 + 0.1 * t as f32);
+    let config = tiny_qt();
+    let mut sampler =
+        WindowSampler::from_transitions(&data, ranges(20, 10), config.sampler_config(), 2);
+    let mut trainer = QtTrainer::new(config.clone(), 3, 2, &device);
+    // A few steps first, so that online and target critics differ.
+    for _ in 0..3 {
+        let batch = sampler.sample(16);
+        trainer.train_step(&batch);
+    }
+    let batch = sampler.sample(16);
+    let windows = BatchTensors::new(&batch, &device);
+    let [b, k, _] = windows.states.dims();
+    let flat = |t: Tensor<3>| {
+        let width = t.dims()[2];
+        t.reshape([b * k, width])
+    };
+    let next_actions = windows.predict_with(&trainer.ema_policy.valid());
+    let bootstrap = trainer
+        .critic_target
+        .valid()
+        .min_q(flat(windows.states.clone()), flat(next_actions))
+        .reshape([b, k]);
+    let (targets, weights) = bellman_targets(
+        config.target,
+        config.discount,
+        windows.rewards.clone(),
+        windows.dones.clone(),
+        windows.mask.clone(),
+        bootstrap,
+    );
+    let (q1, q2) = trainer
+        .critic
+        .valid()
+        .forward(flat(windows.states.clone()), flat(windows.actions.clone()));
+    let to_vec = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
+    let (y, w) = (to_vec(targets), to_vec(weights));
+    let (q1, q2) = (to_vec(q1), to_vec(q2));
+    assert!(
+        w.iter().any(|&w| w == 0.0) && w.iter().any(|&w| w > 0.0),
+        "the batch should hold positions with and without a target: {w:?}"
+    );
+    let squared: f64 = (0..b * k)
+        .map(|i| w[i] as f64 * ((q1[i] - y[i]).powi(2) + (q2[i] - y[i]).powi(2)) as f64)
+        .sum();
+    let want = squared / w.iter().map(|&w| w as f64).sum::<f64>().max(1.0);
+    let metrics = trainer.train_step(&batch);
+    assert!(
+        (metrics.critic_loss - want).abs() < 1e-4 * (1.0 + want.abs()),
+        "reported critic loss {} vs Σ w·((Q1−y)² + (Q2−y)²) / Σ w = {want}",
+        metrics.critic_loss
+    );
+}
+
 /// n-step targets of the windows that end each trajectory, bootstrapped from a constant.
 fn final_windows(config: &QtConfig, kind: TargetKind) -> (Vec<f32>, Vec<f32>, WindowBatch) {
     let (count, len) = (2, 6);
