@@ -188,6 +188,76 @@ fn the_reported_critic_loss_is_both_critics_weighted_squared_error_before_the_st
     );
 }
 
+#[test]
+fn the_reported_actor_losses_are_the_masked_imitation_and_next_state_errors() {
+    let device = Device::flex();
+    let data = trajectories(20, 10, |traj, t| (traj % 3) as f32 + 0.1 * t as f32);
+    // Without the Q term (switched off, or at η 0) the actor loss is L_DT + λ·L_state alone.
+    for (train_with_q, eta) in [(false, 5.0), (true, 0.0)] {
+        let config = tiny_qt()
+            .with_state_loss_weight(0.5)
+            .with_train_with_q(train_with_q)
+            .with_eta(eta);
+        let mut sampler =
+            WindowSampler::from_transitions(&data, ranges(20, 10), config.sampler_config(), 3);
+        let mut trainer = QtTrainer::new(config.clone(), 3, 2, &device);
+        trainer.train_step(&sampler.sample(16));
+        let batch = sampler.sample(16);
+        let windows = BatchTensors::new(&batch, &device);
+        let output = windows.forward_with(&trainer.policy.valid(), None);
+        let to_vec = |t: Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap();
+        let actions = to_vec(output.actions);
+        let next_states = to_vec(output.next_states.expect("a next-state head"));
+        let (data_actions, data_states) = (to_vec(windows.actions), to_vec(windows.states));
+        let (k, s, a) = (batch.context, 3, 2);
+        let mask = &batch.mask;
+        assert!(
+            mask.iter().any(|&m| m == 0.0),
+            "the batch should hold padding"
+        );
+        let mean_sq = |x: &[f32], y: &[f32]| {
+            x.iter()
+                .zip(y)
+                .map(|(x, y)| ((x - y) as f64).powi(2))
+                .sum::<f64>()
+                / x.len() as f64
+        };
+        let (mut bc, mut state, mut pairs) = (0.0, 0.0, 0.0);
+        for i in 0..mask.len() {
+            bc += mask[i] as f64 * mean_sq(&actions[i * a..][..a], &data_actions[i * a..][..a]);
+            if (i + 1) % k != 0 {
+                let pair = (mask[i] * mask[i + 1]) as f64;
+                pairs += pair;
+                state +=
+                    pair * mean_sq(&next_states[i * s..][..s], &data_states[(i + 1) * s..][..s]);
+            }
+        }
+        let valid: f64 = mask.iter().map(|&m| m as f64).sum();
+        let (bc, state) = (bc / valid, state / pairs);
+        let metrics = trainer.train_step(&batch);
+        assert_eq!(metrics.step, 1, "the step's index");
+        let close = |x: f64, y: f64| (x - y).abs() < 1e-4 * (1.0 + y.abs());
+        let case = format!("train_with_q {train_with_q}, η {eta}");
+        assert!(
+            close(metrics.bc_loss, bc),
+            "{case}: L_DT {} vs {bc}",
+            metrics.bc_loss
+        );
+        assert!(
+            close(metrics.state_loss, state),
+            "{case}: L_state {} vs {state}",
+            metrics.state_loss
+        );
+        assert_eq!(metrics.q_loss, 0.0, "{case}: no Q term");
+        assert!(
+            close(metrics.actor_loss, bc + 0.5 * state),
+            "{case}: actor loss {} vs L_DT + λ·L_state = {}",
+            metrics.actor_loss,
+            bc + 0.5 * state
+        );
+    }
+}
+
 /// n-step targets of the windows that end each trajectory, bootstrapped from a constant.
 fn final_windows(config: &QtConfig, kind: TargetKind) -> (Vec<f32>, Vec<f32>, WindowBatch) {
     let (count, len) = (2, 6);
