@@ -340,7 +340,12 @@ fn select(q: &[f32], selection: Selection, rng: &mut impl Rng) -> usize {
         }
         Selection::Softmax => {
             let max = q.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-            let weights: Vec<f64> = q.iter().map(|&v| ((v - max) as f64).exp()).collect();
+            // exp(q − max) stays finite at any Q scale; a NaN Q (a diverged critic) weighs 0.
+            let weights: Vec<f64> = q
+                .iter()
+                .map(|&v| ((v - max) as f64).exp())
+                .map(|w| if w.is_nan() { 0.0 } else { w })
+                .collect();
             let total: f64 = weights.iter().sum();
             let mut x = rng.random::<f64>() * total;
             for (i, w) in weights.iter().enumerate() {
@@ -366,14 +371,20 @@ mod tests {
             1
         );
         assert_eq!(select(&[-3.0, -2.0, -5.0], Selection::Argmax, &mut rng), 1);
-        // exp(q − max) weights: ln 3 apart, so the second is picked 3 times as often.
-        let q = [0.0, 3.0f32.ln(), f32::NEG_INFINITY];
-        let mut counts = [0usize; 3];
-        for _ in 0..20_000 {
-            counts[select(&q, Selection::Softmax, &mut rng)] += 1;
+        // Ties go to the first candidate (the first RTG target), as torch.argmax does.
+        assert_eq!(select(&[1.0, 2.0, 2.0], Selection::Argmax, &mut rng), 1);
+        // exp(q − max) weights: ln 3 apart, so the second is picked 3 times as often, at small
+        // Q and at the hundreds critics reach (where exp(q) alone overflows), and a NaN
+        // candidate never.
+        for offset in [0.0, 800.0] {
+            let q = [offset, offset + 3.0f32.ln(), f32::NEG_INFINITY, f32::NAN];
+            let mut counts = [0usize; 4];
+            for _ in 0..20_000 {
+                counts[select(&q, Selection::Softmax, &mut rng)] += 1;
+            }
+            assert_eq!(counts[2] + counts[3], 0, "offset {offset}: {counts:?}");
+            let ratio = counts[1] as f64 / counts[0] as f64;
+            assert!((ratio - 3.0).abs() < 0.2, "offset {offset}: {counts:?}");
         }
-        assert_eq!(counts[2], 0);
-        let ratio = counts[1] as f64 / counts[0] as f64;
-        assert!((ratio - 3.0).abs() < 0.2, "{counts:?}");
     }
 }
