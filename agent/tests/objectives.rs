@@ -173,7 +173,7 @@ fn the_reported_critic_loss_is_both_critics_weighted_squared_error_before_the_st
     let (y, w) = (to_vec(targets), to_vec(weights));
     let (q1, q2) = (to_vec(q1), to_vec(q2));
     assert!(
-        w.iter().any(|&w| w == 0.0) && w.iter().any(|&w| w > 0.0),
+        w.contains(&0.0) && w.iter().any(|&w| w > 0.0),
         "the batch should hold positions with and without a target: {w:?}"
     );
     let squared: f64 = (0..b * k)
@@ -211,10 +211,7 @@ fn the_reported_actor_losses_are_the_masked_imitation_and_next_state_errors() {
         let (data_actions, data_states) = (to_vec(windows.actions), to_vec(windows.states));
         let (k, s, a) = (batch.context, 3, 2);
         let mask = &batch.mask;
-        assert!(
-            mask.iter().any(|&m| m == 0.0),
-            "the batch should hold padding"
-        );
+        assert!(mask.contains(&0.0), "the batch should hold padding");
         let mean_sq = |x: &[f32], y: &[f32]| {
             x.iter()
                 .zip(y)
