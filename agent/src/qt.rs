@@ -380,18 +380,9 @@ impl BatchTensors {
     }
 }
 
-/// The Q term of the actor loss, −mean Q_i / mean|Q_j| over valid positions, with the
-/// denominator detached (TD3+BC's normalisation; α = η / mean|Q|). Returns (loss, mean Q_i).
-pub fn normalized_q_loss(qi: Tensor<2>, qj: Tensor<2>, mask: Tensor<2>) -> (Tensor<1>, Tensor<1>) {
-    let valid = mask.clone().sum().clamp_min(1.0);
-    let scale = ((qj.abs() * mask.clone()).sum() / valid.clone())
-        .detach()
-        .clamp_min(Q_SCALE_FLOOR);
-    let q_sum = (qi * mask).sum();
-    (q_term(q_sum.clone(), valid.clone(), scale), q_sum / valid)
-}
-
-/// mean|Q_j| is floored here: a critic that outputs zeros would otherwise divide by zero.
+/// The floor of α's denominator mean|Q_j|: a critic that outputs zeros would otherwise
+/// divide by zero. α = η / mean|Q_j| is TD3+BC's normalisation, detached by construction
+/// (`actor_step` computes it as a number, outside the graph).
 const Q_SCALE_FLOOR: f32 = 1e-6;
 
 /// −Σ Q_i / (valid · scale): the Q term from a sum of Q_i over valid positions, the number

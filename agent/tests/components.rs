@@ -7,7 +7,7 @@ use burn::optim::GradientsParams;
 use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 use qtbench_agent::ctp::CtpConfig;
 use qtbench_agent::grad_clip::{clip_global_norm, global_grad_norm};
-use qtbench_agent::qt::{next_state_loss, normalized_q_loss};
+use qtbench_agent::qt::next_state_loss;
 use qtbench_agent::soft_update::soft_update;
 use qtbench_agent::targets::{bellman_targets, TargetKind};
 
@@ -313,37 +313,6 @@ impl burn::module::ModuleMapper for ZeroAll {
     ) -> burn::module::Param<Tensor<D>> {
         param.map(|t| t.zeros_like())
     }
-}
-
-#[test]
-fn q_term_is_normalised_by_a_detached_mean_absolute_q() {
-    let device = Device::flex().autodiff();
-    let qi = t2(&[&[1.0, 2.0, 9.0], &[3.0, -2.0, 4.0]], &device).require_grad();
-    let qj = t2(&[&[-2.0, 2.0, 9.0], &[2.0, 2.0, 2.0]], &device).require_grad();
-    let mask = t2(&[&[1.0, 1.0, 0.0], &[1.0, 1.0, 1.0]], &device);
-    let (loss, mean_qi) = normalized_q_loss(qi.clone(), qj.clone(), mask);
-    // Valid: qi = 1, 2, 3, −2, 4 → mean 1.6; |qj| = 2, 2, 2, 2, 2 → mean 2; loss −0.8.
-    assert!((mean_qi.into_scalar::<f32>() - 1.6).abs() < 1e-6);
-    assert!((loss.clone().into_scalar::<f32>() + 0.8).abs() < 1e-6);
-    let grads = loss.backward();
-    let g_qi = qi
-        .grad(&grads)
-        .unwrap()
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap();
-    // d(−mean qi / 2)/d qi = −1/(5·2) on valid positions, 0 on the masked one.
-    assert_close(&g_qi, &[-0.1, -0.1, 0.0, -0.1, -0.1, -0.1], "dL/dQi");
-    let g_qj = qj.grad(&grads);
-    assert!(
-        g_qj.is_none_or(|g| g
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap()
-            .iter()
-            .all(|v| *v == 0.0)),
-        "no gradient through the normaliser"
-    );
 }
 
 #[test]
