@@ -467,6 +467,28 @@ fn learning_rate_schedules_and_optimisers_per_method() {
 }
 
 #[test]
+fn normalising_keeps_qt_candidates_and_gives_a_return_free_policy_one() {
+    let qt = QtConfig::for_method(Method::Qt);
+    assert!(qt.rtg_targets.len() > 1, "QT keeps its candidate RTGs");
+    assert!(qt.train_with_q && qt.infer_with_q && qt.eta > 0.0 && qt.condition_on_return);
+    // From a config that was never normalised: a return-free QT policy proposes one action
+    // whatever the RTG, so one candidate; it still trains with Q (Table 3's BC + Q rows).
+    let free = QtConfig::new()
+        .with_method(Method::Qt)
+        .with_condition_on_return(false)
+        .normalized();
+    assert_eq!(free.rtg_targets.len(), 1);
+    assert!(free.train_with_q && free.uses_critic());
+    // The critics train when either side of QT uses them.
+    assert!(qt.clone().with_train_with_q(false).uses_critic());
+    assert!(qt.clone().with_infer_with_q(false).uses_critic());
+    assert!(!qt
+        .with_train_with_q(false)
+        .with_infer_with_q(false)
+        .uses_critic());
+}
+
+#[test]
 fn micro_batches_run_on_host_threads_only() {
     let config = QtConfig::cpu_small(Method::Qt).with_micro_batches(3);
     assert_eq!(config.clone().placed_on_host(true).micro_batches, 3);

@@ -257,3 +257,24 @@ fn slices_of_a_batch_give_the_whole_batch_update() {
         }
     }
 }
+
+/// Table 3's "Q at inference only" row (`--no-train-q`): the critics that choose the RTG
+/// candidate at inference must still be trained, though the actor's loss has no Q term.
+#[test]
+fn q_at_inference_only_still_trains_the_critics() {
+    let device = Device::flex();
+    let config = tiny(Method::Qt, 5).with_train_with_q(false);
+    assert!(config.infer_with_q && config.uses_critic());
+    let mut trainer = QtTrainer::new(config, 3, 2, &device);
+    let m = batches(3)
+        .iter()
+        .map(|b| trainer.train_step(b))
+        .last()
+        .unwrap();
+    assert!(m.critic_loss > 0.0, "the critics train: {m:?}");
+    assert_eq!(m.q_loss, 0.0, "no Q term in the actor's loss");
+    assert!(
+        trainer.inference_models().1.is_some(),
+        "inference gets the critics"
+    );
+}
