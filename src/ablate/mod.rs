@@ -2,6 +2,7 @@
 //! their report. The binary (`src/bin/ablate.rs`) collects datasets and trains each run with
 //! the `collect` and `train` binaries, so every cell runs exactly what a user would run.
 
+pub mod curves;
 pub mod presets;
 pub mod report;
 pub mod tables;

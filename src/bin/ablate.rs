@@ -17,20 +17,27 @@ use qtbench::ablate::{self as plan, Preset, Run, Table, PRESET_NAMES, TABLE_NAME
 use qtbench_agent::DeviceChoice;
 use qtbench_datasets::format::write_atomic;
 
-/// Run one of the paper's ablation tables (or `list` them, or `report` one).
+/// Run one of the paper's ablation tables (or `list` them, or `report` one, or plot the
+/// learning `curves` of a directory of `train` runs).
 ///
 /// `ablate stitching` collects the datasets the table needs (under <data>/<preset>/), trains
 /// and evaluates every (cell, seed) with `train` (resumable: a rerun skips finished runs and
 /// resumes a half-done one from its checkpoint), writes one JSON file per finished run under
 /// <results>/<table>/<preset>/, then the report (report.md, report.csv, report.svg) beside
 /// them.
+///
+/// `ablate curves DIR` reads every `train` run under DIR (a directory with a result.json),
+/// groups seeds of a variant (`<dataset>-<variant>-s<seed>`) and writes DIR/curves.md and one
+/// DIR/curves-<dataset>.svg: evaluation score against step, mean ± standard error over seeds.
 #[derive(Debug, Parser)]
 #[command(version, about, long_about)]
 struct Args {
-    /// A table (stitching, sparse-reward, components, eta, horizon, rtg), `list`, or `report`.
-    #[arg(value_name = "TABLE | list | report")]
+    /// A table (stitching, sparse-reward, components, eta, horizon, rtg), `list`, `report`
+    /// or `curves`.
+    #[arg(value_name = "TABLE | list | report | curves")]
     what: String,
-    /// With `report` (and `list`): the table.
+    /// With `report` (and `list`): the table; with `curves`: the directory of runs.
+    #[arg(value_name = "TABLE | DIR")]
     table: Option<String>,
     /// smoke (a table in about a minute, for tests), quick (2 CPU cores) or paper.
     #[arg(long, default_value = "quick")]
@@ -76,6 +83,12 @@ fn main() -> Result<()> {
         .map_err(|e| anyhow!(e))?;
     match args.what.as_str() {
         "list" => list(&args.results, args.table.as_deref(), &preset),
+        "curves" => {
+            let dir = args.table.as_deref().ok_or_else(|| {
+                anyhow!("`ablate curves` needs a directory of `train` runs (e.g. results/issue11)")
+            })?;
+            write_curves(Path::new(dir))
+        }
         "report" => {
             let name = args.table.as_deref().ok_or_else(|| {
                 anyhow!("`ablate report` needs a table: {}", TABLE_NAMES.join(", "))
@@ -175,6 +188,31 @@ fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Result<()> {
                 args.join(" ")
             );
         }
+    }
+    Ok(())
+}
+
+/// DIR/curves.md and DIR/curves-<dataset>.svg from the `train` runs under DIR.
+fn write_curves(dir: &Path) -> Result<()> {
+    use qtbench::ablate::curves;
+    let runs = curves::read_runs(dir).map_err(|e| anyhow!(e))?;
+    let all = curves::aggregate(&runs);
+    let path = dir.join("curves.md");
+    write_atomic(&path, curves::markdown(&all).as_bytes())?;
+    eprintln!(
+        "wrote {} ({} runs, {} curves)",
+        path.display(),
+        runs.len(),
+        all.len()
+    );
+    let mut datasets: Vec<&str> = all.iter().map(|c| c.dataset.as_str()).collect();
+    datasets.dedup();
+    for dataset in datasets {
+        let mine: Vec<&curves::Curve> = all.iter().filter(|c| c.dataset == dataset).collect();
+        let picture = curves::svg(dataset, &mine).map_err(|e| anyhow!(e))?;
+        let path = dir.join(format!("curves-{dataset}.svg"));
+        write_atomic(&path, picture.as_bytes())?;
+        eprintln!("wrote {}", path.display());
     }
     Ok(())
 }
