@@ -8,7 +8,10 @@ importance sampling, no Lagrange multiplier, automatic entropy tuning.
 
 CORL's module imports d4rl, gym, pyrallis and wandb at the top; none is used by the training
 step, so empty stand-ins are installed before the import.
-Prints one JSON line: {"anchor": "corl-cql", "threads": ..., "ms_per_step": ...}.
+It also times PyTorch's own GEMM on the critics' dominant shape, [7936, 256] x [256, 256] (the
+31 actions per state of batch 256 through a hidden layer), best of 5, the same measurement as
+`bench`'s "GEMM peak" for burn, so the two kernels are compared in the same run.
+Prints one JSON line: {"anchor": "corl-cql", "threads": ..., "ms_per_step": ..., "gemm_gflops": ...}.
 """
 import argparse
 import json
@@ -63,5 +66,15 @@ start = time.perf_counter()
 for b in batches:
     learner.train(b)
 ms = (time.perf_counter() - start) * 1e3 / args.steps
+
+m, k, n = 31 * batch, 256, 256
+x, w = torch.ones(m, k), torch.ones(k, n)
+best = float("inf")
+with torch.no_grad():
+    for _ in range(5):
+        start = time.perf_counter()
+        for _ in range(10):
+            x @ w
+        best = min(best, (time.perf_counter() - start) / 10)
 print(json.dumps({"anchor": "corl-cql", "torch": torch.__version__, "threads": args.threads,
-                  "ms_per_step": ms}))
+                  "ms_per_step": ms, "gemm_gflops": 2 * m * k * n / best / 1e9}))

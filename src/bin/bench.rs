@@ -69,6 +69,14 @@ impl Anchors {
 
     /// Runs `script` with `args` and `threads` threads; returns `field` of its JSON line.
     fn run(&self, script: &str, args: &[String], threads: usize, field: &str) -> Result<f64> {
+        let value = self.run_json(script, args, threads)?;
+        value[field]
+            .as_f64()
+            .with_context(|| format!("anchor {script}: no `{field}` in {value}"))
+    }
+
+    /// Runs `script` with `args` and `threads` threads; returns its (last) JSON line.
+    fn run_json(&self, script: &str, args: &[String], threads: usize) -> Result<serde_json::Value> {
         let out = std::process::Command::new(&self.python)
             .arg(self.scripts.join(script))
             .args(args)
@@ -82,24 +90,25 @@ impl Anchors {
         );
         let text = String::from_utf8_lossy(&out.stdout);
         let line = text.lines().last().unwrap_or_default();
-        let value: serde_json::Value = serde_json::from_str(line)
-            .with_context(|| format!("anchor {script} printed {line}"))?;
-        value[field]
-            .as_f64()
-            .with_context(|| format!("anchor {script}: no `{field}` in {line}"))
+        serde_json::from_str(line).with_context(|| format!("anchor {script} printed {line}"))
     }
 
-    /// ms per step of the reference trainer for a `bench train` config.
-    fn train_step(&self, config: &str, threads: usize) -> Result<f64> {
+    /// ms per step of the reference trainer for a `bench train` config, and for CQL also
+    /// PyTorch's GEMM rate (GFLOP/s) on the critics' dominant shape, measured in that run.
+    fn train_step(&self, config: &str, threads: usize) -> Result<(f64, Option<f64>)> {
         let t = threads.to_string();
         if config == "cql" {
             let corl = self.root.join("CORL").display().to_string();
-            self.run(
-                "cql_step.py",
+            let script = "cql_step.py";
+            let value = self.run_json(
+                script,
                 &["--corl".into(), corl, "--threads".into(), t],
                 threads,
-                "ms_per_step",
-            )
+            )?;
+            let ms = value["ms_per_step"]
+                .as_f64()
+                .with_context(|| format!("anchor {script}: no `ms_per_step` in {value}"))?;
+            Ok((ms, value["gemm_gflops"].as_f64()))
         } else {
             let qt = self.root.join("QT").display().to_string();
             self.run(
@@ -115,6 +124,7 @@ impl Anchors {
                 threads,
                 "ms_per_step",
             )
+            .map(|ms| (ms, None))
         }
     }
 
@@ -499,7 +509,8 @@ fn gemm_peak(device: &burn::tensor::Device) -> f64 {
     for _ in 0..5 {
         let start = Instant::now();
         for _ in 0..10 {
-            black_box(x.clone().matmul(w.clone()).into_data());
+            // Reading back one element waits for the product without timing a copy of it.
+            black_box(x.clone().matmul(w.clone()).slice([0..1, 0..1]).into_data());
         }
         best = best.min(start.elapsed().as_secs_f64() / 10.0);
     }
@@ -641,14 +652,24 @@ fn bench_train(
                 // The reference step right after ours, on the same threads.
                 let anchor = match anchors {
                     Some(anchors) => {
-                        let theirs = anchors.train_step(name, n)?;
+                        let (theirs, their_gemm) = anchors.train_step(name, n)?;
                         let what = if name == "cql" {
                             "CORL CQL"
                         } else {
                             "official QT"
                         };
+                        // PyTorch's GEMM beside burn's: the step's floor is its FLOPs at the
+                        // GEMM rate, so this bounds the ratio any element-wise work can reach.
+                        let kernels = their_gemm
+                            .map(|g| {
+                                format!(
+                                    "; GEMM {peak:.0} vs PyTorch's {g:.0} GFLOP/s; at burn's GEMM rate with no other work the step would be {:.2}x",
+                                    theirs / (executed / 1e9 / peak * 1e3)
+                                )
+                            })
+                            .unwrap_or_default();
                         format!(
-                            "round {round}: {:.2}x {what} in PyTorch ({theirs:.0} ms/step, same run)",
+                            "round {round}: {:.2}x {what} in PyTorch ({theirs:.0} ms/step, same run{kernels})",
                             theirs / ms
                         )
                     }
