@@ -488,6 +488,61 @@ fn normalising_keeps_qt_candidates_and_gives_a_return_free_policy_one() {
         .uses_critic());
 }
 
+/// The policy's optimiser seen where a parameter gets no gradient (timestep rows that no
+/// window visits): official QT's Adam with coupled L2 decay steps on g = λθ alone, which
+/// Adam's first step normalises to lr·g/(|g| + ε), about lr·sign(θ); DT's AdamW shrinks θ by
+/// lr·λ·θ; without decay the rows stay.
+#[test]
+fn the_policy_optimiser_decays_weights_coupled_for_qt_and_decoupled_for_adamw() {
+    let device = Device::flex();
+    let data = trajectories(6, 8, |_, t| t as f32);
+    let (hidden, seen) = (16, 8);
+    let unseen_rows = |config: QtConfig| {
+        let mut sampler =
+            WindowSampler::from_transitions(&data, ranges(6, 8), config.sampler_config(), 3);
+        let rows = config.max_timestep;
+        let mut trainer = QtTrainer::new(config, 3, 2, &device);
+        let table = |trainer: &QtTrainer| {
+            let mut p = PerParam(Vec::new());
+            trainer.policy.visit(&mut p);
+            let mut tables = p.0.into_iter().filter(|v| v.len() == rows * hidden);
+            let table = tables.next().expect("the timestep table");
+            assert!(tables.next().is_none(), "one parameter of that size");
+            table[seen * hidden..].to_vec()
+        };
+        let before = table(&trainer);
+        trainer.train_step(&sampler.sample(16));
+        (before, table(&trainer))
+    };
+    let lr = 3e-4f64;
+    let (before, after) = unseen_rows(tiny_qt());
+    let (lambda, epsilon) = (1e-4f64, 1e-8f64);
+    assert_eq!(tiny_qt().actor_weight_decay, lambda);
+    for (x0, x1) in before.iter().zip(&after) {
+        let g = lambda * *x0 as f64;
+        let expected = *x0 as f64 - lr * g / (g.abs() + epsilon);
+        assert!(
+            (*x1 as f64 - expected).abs() < 1e-6,
+            "coupled: {x0} -> {x1}, expected {expected}"
+        );
+    }
+    let (before, after) = unseen_rows(
+        tiny_qt()
+            .with_decoupled_weight_decay(true)
+            .with_actor_weight_decay(0.1),
+    );
+    for (x0, x1) in before.iter().zip(&after) {
+        let expected = *x0 as f64 * (1.0 - lr * 0.1);
+        assert!(
+            (*x1 as f64 - expected).abs() < 1e-6 * (1.0 + expected.abs()),
+            "decoupled: {x0} -> {x1}, expected {expected}"
+        );
+    }
+    assert!(before.iter().zip(&after).any(|(a, b)| a != b));
+    let (before, after) = unseen_rows(tiny_qt().with_actor_weight_decay(0.0));
+    assert_eq!(before, after, "no decay: no gradient, no step");
+}
+
 #[test]
 fn micro_batches_run_on_host_threads_only() {
     let config = QtConfig::cpu_small(Method::Qt).with_micro_batches(3);
