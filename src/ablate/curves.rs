@@ -145,14 +145,19 @@ pub fn aggregate(runs: &[RunCurve]) -> Vec<Curve> {
         .collect()
 }
 
+/// The datasets of `curves` (as [`aggregate`] orders them, by dataset), each once.
+pub fn datasets(curves: &[Curve]) -> Vec<&str> {
+    let mut datasets: Vec<&str> = curves.iter().map(|c| c.dataset.as_str()).collect();
+    datasets.dedup();
+    datasets
+}
+
 /// A Markdown table per dataset: one line per curve, mean ± s.e. at each evaluated step.
 pub fn markdown(curves: &[Curve]) -> String {
     let mut out = String::from(
         "# Learning curves\n\nNormalised score of each evaluation, mean ± standard error over the seeds listed (a cell with fewer seeds says how many; one seed has no error).\n",
     );
-    let mut datasets: Vec<&str> = curves.iter().map(|c| c.dataset.as_str()).collect();
-    datasets.dedup();
-    for dataset in datasets {
+    for dataset in datasets(curves) {
         let mine: Vec<&Curve> = curves.iter().filter(|c| c.dataset == dataset).collect();
         let mut steps: Vec<usize> = mine
             .iter()

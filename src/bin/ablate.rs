@@ -205,9 +205,7 @@ fn write_curves(dir: &Path) -> Result<()> {
         runs.len(),
         all.len()
     );
-    let mut datasets: Vec<&str> = all.iter().map(|c| c.dataset.as_str()).collect();
-    datasets.dedup();
-    for dataset in datasets {
+    for dataset in curves::datasets(&all) {
         let mine: Vec<&curves::Curve> = all.iter().filter(|c| c.dataset == dataset).collect();
         let picture = curves::svg(dataset, &mine).map_err(|e| anyhow!(e))?;
         let path = dir.join(format!("curves-{dataset}.svg"));

@@ -38,6 +38,13 @@ struct Args {
     what: What,
 }
 
+/// `field` of an anchor's JSON line, which `script` must have printed.
+fn number(value: &serde_json::Value, script: &str, field: &str) -> Result<f64> {
+    value[field]
+        .as_f64()
+        .with_context(|| format!("anchor {script}: no `{field}` in {value}"))
+}
+
 /// The reference harnesses of scripts/anchors/, run with the given Python.
 struct Anchors {
     python: PathBuf,
@@ -69,10 +76,7 @@ impl Anchors {
 
     /// Runs `script` with `args` and `threads` threads; returns `field` of its JSON line.
     fn run(&self, script: &str, args: &[String], threads: usize, field: &str) -> Result<f64> {
-        let value = self.run_json(script, args, threads)?;
-        value[field]
-            .as_f64()
-            .with_context(|| format!("anchor {script}: no `{field}` in {value}"))
+        number(&self.run_json(script, args, threads)?, script, field)
     }
 
     /// Runs `script` with `args` and `threads` threads; returns its (last) JSON line.
@@ -105,10 +109,10 @@ impl Anchors {
                 &["--corl".into(), corl, "--threads".into(), t],
                 threads,
             )?;
-            let ms = value["ms_per_step"]
-                .as_f64()
-                .with_context(|| format!("anchor {script}: no `ms_per_step` in {value}"))?;
-            Ok((ms, value["gemm_gflops"].as_f64()))
+            Ok((
+                number(&value, script, "ms_per_step")?,
+                value["gemm_gflops"].as_f64(),
+            ))
         } else {
             let qt = self.root.join("QT").display().to_string();
             self.run(
