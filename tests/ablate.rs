@@ -172,3 +172,21 @@ fn the_help_and_an_unknown_table_error_name_every_table() {
         );
     }
 }
+
+#[test]
+fn reproduce_sh_runs_every_table() {
+    let script =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/reproduce.sh"))
+            .unwrap();
+    let list = script
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("for table in "))
+        .and_then(|l| l.strip_suffix("; do"))
+        .expect("reproduce.sh has a `for table in …; do` line");
+    let listed: Vec<&str> = list.split_whitespace().collect();
+    assert_eq!(
+        listed,
+        qtbench::ablate::tables::TABLE_NAMES,
+        "reproduce.sh must run every table, in `ablate list` order"
+    );
+}
