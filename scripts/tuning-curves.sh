@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# Issue 11's learning curves on the tuning seeds 100-102 (no reported table uses them): QT and
+# DT at the small preset to 20k steps, evaluated every 2.5k, on the sparse mazes and the dense
+# medium-replay bodies, with the quick preset's data and evaluation episodes; then config A
+# (H 128, 3 layers, K 20) to 10k steps on maze2d-medium and hopper, one seed. Rerun to continue:
+# finished runs are skipped, an interrupted one resumes from its checkpoint.
+#   bash scripts/tuning-curves.sh [JOBS]        (JOBS runs side by side, one thread each; default 2)
+#   bash scripts/tuning-curves.sh --list        (print the runs, run nothing)
+# Then: ablate curves results/issue11/curves-20k (curves.md and one SVG per dataset).
+set -euo pipefail
+jobs=${1:-2}
+bin="${CARGO_TARGET_DIR:-target}/release"
+data=${DATA:-data/quick}
+out=${OUT:-results/issue11/curves-20k}
+
+runs() {
+  local seed id
+  for seed in 100 101 102; do
+    for id in maze2d-umaze-v1 maze2d-medium-v1 maze2d-large-v1; do
+      echo "$id-qt-s$seed $id --method qt --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 50"
+      echo "$id-dt-s$seed $id --method dt --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 50"
+    done
+    for id in hopper-like-medium-replay-v0 walker2d-like-medium-replay-v0; do
+      echo "$id-qt-s$seed $id --method qt --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 10 --set critic_hidden=256"
+      echo "$id-dt-s$seed $id --method dt --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 10"
+    done
+  done
+  local a="--set hidden=128 --set layers=3 --context 20 --steps 10000 --eval-every 2500 --seed 100"
+  echo "maze2d-medium-v1-qt-configA-s100 maze2d-medium-v1 --method qt $a --set critic_hidden=128 --eval-episodes 50"
+  echo "maze2d-medium-v1-dt-configA-s100 maze2d-medium-v1 --method dt $a --eval-episodes 50"
+  echo "hopper-like-medium-replay-v0-qt-configA-s100 hopper-like-medium-replay-v0 --method qt $a --set critic_hidden=256 --eval-episodes 10"
+  echo "hopper-like-medium-replay-v0-dt-configA-s100 hopper-like-medium-replay-v0 --method dt $a --eval-episodes 10"
+}
+
+if [ "$jobs" = "--list" ]; then
+  runs
+  exit 0
+fi
+
+cargo build --release --bin collect --bin train --bin ablate
+mkdir -p "$out"
+# The quick preset's datasets (ablate collects the same ones into the same place).
+for id in maze2d-umaze-v1 maze2d-medium-v1 maze2d-large-v1; do
+  [ -f "$data/$id/manifest.json" ] || "$bin/collect" "$id" --steps 200000 --out "$data/$id"
+done
+for id in hopper-like-medium-replay-v0 walker2d-like-medium-replay-v0; do
+  [ -f "$data/$id/manifest.json" ] || "$bin/collect" "$id" --out "$data/$id"
+done
+
+run_one() {
+  local name=$1 id=$2
+  shift 2
+  if [ -f "$out/$name/result.json" ]; then
+    echo "done already: $name"
+    return 0
+  fi
+  echo "$(date -u +%H:%M:%S) start $name"
+  RAYON_NUM_THREADS=1 "$bin/train" --dataset "$data/$id" --out "$out/$name" "$@" \
+    > "$out/$name.log" 2>&1 || { echo "FAILED $name (see $out/$name.log)"; return 1; }
+  rm -rf "$out/$name/checkpoint" "$out/$name.log"
+  echo "$(date -u +%H:%M:%S) done $name"
+}
+export -f run_one
+export bin data out
+runs | xargs -P "$jobs" -L 1 bash -c 'run_one "$@"' _
+ablate_bin="$bin/ablate"
+"$ablate_bin" curves "$out"
