@@ -1,5 +1,6 @@
 //! `ablate` end to end at the smoke preset: a whole table with every cell filled and a
-//! picture, and a run killed mid-way that completes on a rerun without redoing finished runs.
+//! picture, and a run killed mid-way that completes on a rerun without redoing finished runs;
+//! and `scripts/reproduce.sh`, which must name every table.
 
 mod common;
 #[cfg(feature = "rerun")]
