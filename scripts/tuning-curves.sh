@@ -12,15 +12,17 @@ jobs=${1:-2}
 bin="${CARGO_TARGET_DIR:-target}/release"
 data=${DATA:-data/quick}
 out=${OUT:-results/issue11/curves-20k}
+mazes=(maze2d-umaze-v1 maze2d-medium-v1 maze2d-large-v1)
+bodies=(hopper-like-medium-replay-v0 walker2d-like-medium-replay-v0)
 
 runs() {
   local seed id
   for seed in 100 101 102; do
-    for id in maze2d-umaze-v1 maze2d-medium-v1 maze2d-large-v1; do
+    for id in "${mazes[@]}"; do
       echo "$id-qt-s$seed $id --method qt --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 50"
       echo "$id-dt-s$seed $id --method dt --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 50"
     done
-    for id in hopper-like-medium-replay-v0 walker2d-like-medium-replay-v0; do
+    for id in "${bodies[@]}"; do
       echo "$id-qt-s$seed $id --method qt --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 10 --set critic_hidden=256"
       echo "$id-dt-s$seed $id --method dt --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 10"
     done
@@ -39,11 +41,12 @@ fi
 
 cargo build --release --bin collect --bin train --bin ablate
 mkdir -p "$out"
-# The quick preset's datasets (ablate collects the same ones into the same place).
-for id in maze2d-umaze-v1 maze2d-medium-v1 maze2d-large-v1; do
+# The quick preset's datasets (ablate collects the same ones into the same place; 200k maze
+# transitions is the quick preset's `maze_transitions`).
+for id in "${mazes[@]}"; do
   [ -f "$data/$id/manifest.json" ] || "$bin/collect" "$id" --steps 200000 --out "$data/$id"
 done
-for id in hopper-like-medium-replay-v0 walker2d-like-medium-replay-v0; do
+for id in "${bodies[@]}"; do
   [ -f "$data/$id/manifest.json" ] || "$bin/collect" "$id" --out "$data/$id"
 done
 
@@ -63,5 +66,4 @@ run_one() {
 export -f run_one
 export bin data out
 runs | xargs -P "$jobs" -L 1 bash -c 'run_one "$@"' _
-ablate_bin="$bin/ablate"
-"$ablate_bin" curves "$out"
+"$bin/ablate" curves "$out"
