@@ -3,13 +3,16 @@ qtbench's `train` probes its own runs (issue 11).
 
 Windows are built as the official experiment.py's get_batch builds them (state normalisation,
 RTG scale 1000, K 10, padding on the left), at qtbench's small preset: H 64, 2 blocks, 1 head,
-batch 64, dropout 0.1, EMA 0.995 every 5 steps from --ema-start, lr 3e-4, weight decay 1e-4. The
+batch 64, dropout 0.1, EMA 0.995 every 5 steps from --ema-start, lr 3e-4 held constant (the
+official cosine is stepped by train_iteration, once per 1000 steps; calling train_step, as here,
+never steps it, and at T_max 500 it would barely move in these runs), weight decay 1e-4. The
 official step also trains its next-state head (weight 1; qtbench's quick preset has it off), so
 its BC loss includes that term. There is no environment here, so nothing is evaluated; every
---every steps it prints one JSON line with the mean Q1 at the policy's actions, the
-critic and BC losses over the last 100 steps, and the RMS gap between the policy's actions (in
-eval mode, on data windows with the data's RTGs) and the data's, for the online and the EMA
-policy: the numbers qtbench logs as `mean_q`, `critic_loss`, `bc_loss` and `action_rms_gap`.
+--every steps it prints one JSON line with the mean Q1 at the policy's actions, the critic and
+BC losses over the last 100 steps, and the RMS gap between the policy's actions (in eval mode, on
+data windows with the data's RTGs) and the data's, for the online and the EMA policy: what qtbench
+logs as `q_policy` (there min(Q1, Q2), which is at most Q1), `critic_loss`, `bc_loss` and
+`action_rms_gap`.
 
     python official_qt_probe.py --qt QT_CLONE --data data/quick/walker2d-like-medium-replay-v0 \
         --eta 2 --steps 3000 --critic-width 256 --grad-norm 5 --seed 0 --threads 1
@@ -108,7 +111,7 @@ critic = Critic(state_dim, act_dim, hidden_dim=args.critic_width)
 trainer = Trainer(
     model=model, critic=critic, batch_size=64, tau=0.005, discount=0.99, get_batch=get_batch,
     loss_fn=lambda *a: None, eta=args.eta, ema_decay=0.995, step_start_ema=args.ema_start,
-    update_ema_every=5, lr=3e-4, weight_decay=1e-4, lr_decay=True, lr_maxt=args.steps,
+    update_ema_every=5, lr=3e-4, weight_decay=1e-4, lr_decay=False,
     grad_norm=args.grad_norm, scale=SCALE, k_rewards=True, use_discount=True,
 )
 metric = {k: [] for k in ["bc_loss", "ql_loss", "actor_loss", "critic_loss", "target_q_mean"]}
