@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Issue 11's learning curves on the tuning seeds 100-102 (no reported table uses them): QT and
 # DT at the small preset to 20k steps, evaluated every 2.5k, on the sparse mazes and the dense
-# medium-replay bodies, with the quick preset's data and evaluation episodes; then config A
+# medium-replay bodies, with the quick preset's data and evaluation episodes (on the bodies QT
+# also at η 0.1 beside the paper's, since the η table shows the paper's collapsing); then config A
 # (H 128, 3 layers, K 20) to 10k steps on maze2d-medium and hopper, one seed. Rerun to continue:
 # finished runs are skipped, an interrupted one resumes from its checkpoint.
 #   bash scripts/tuning-curves.sh [JOBS]        (JOBS runs side by side, one thread each; default 2)
@@ -24,6 +25,7 @@ runs() {
     done
     for id in "${bodies[@]}"; do
       echo "$id-qt-s$seed $id --method qt --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 10 --set critic_hidden=256"
+      echo "$id-qt-eta0.1-s$seed $id --method qt --eta 0.1 --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 10 --set critic_hidden=256"
       echo "$id-dt-s$seed $id --method dt --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 10"
     done
   done
