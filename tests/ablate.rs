@@ -1,6 +1,7 @@
 //! `ablate` end to end at the smoke preset: a whole table with every cell filled and a
 //! picture, and a run killed mid-way that completes on a rerun without redoing finished runs;
-//! and `scripts/reproduce.sh`, which must name every table.
+//! `scripts/reproduce.sh`, which must name every table; and `scripts/tuning-curves.sh`, whose
+//! runs must be named as `ablate curves` groups them and use only tuning seeds.
 
 mod common;
 #[cfg(feature = "rerun")]
@@ -189,5 +190,63 @@ fn reproduce_sh_runs_every_table() {
         listed,
         qtbench::ablate::tables::TABLE_NAMES,
         "reproduce.sh must run every table, in `ablate list` order"
+    );
+}
+
+/// `scripts/tuning-curves.sh --list`: every run is named as `ablate curves` groups it
+/// (`<dataset>-<variant>-s<seed>`, the variant saying what its flags do), trains on a dataset
+/// `collect` knows, and uses a tuning seed (100 and up), never one the reported tables use.
+#[test]
+fn tuning_curves_sh_names_its_runs_and_uses_only_tuning_seeds() {
+    let out = Command::new("bash")
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/scripts/tuning-curves.sh"
+        ))
+        .arg("--list")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let known = qtbench_datasets::dataset_ids();
+    let listing = String::from_utf8(out.stdout).unwrap();
+    let mut names = std::collections::BTreeSet::new();
+    for line in listing.lines() {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        let (name, dataset, flags) = (words[0], words[1], &words[2..]);
+        let flag = |f: &str| flags.iter().position(|w| *w == f).map(|i| flags[i + 1]);
+        assert!(names.insert(name), "{name} is listed twice");
+        assert!(
+            known.iter().any(|k| k == dataset),
+            "{dataset} is no dataset id"
+        );
+        let seed: u64 = flag("--seed")
+            .expect("every run names its seed")
+            .parse()
+            .unwrap();
+        assert!(seed >= 100, "{name}: seed {seed} is not a tuning seed");
+        let variant = name
+            .strip_prefix(&format!("{dataset}-"))
+            .and_then(|v| v.strip_suffix(&format!("-s{seed}")))
+            .unwrap_or_else(|| panic!("{name} is not <{dataset}>-<variant>-s{seed}"));
+        let method = flag("--method").expect("every run names its method");
+        assert!(
+            variant.starts_with(method),
+            "{name} trains --method {method}"
+        );
+        assert_eq!(
+            variant.contains("eta0.1"),
+            flag("--eta") == Some("0.1"),
+            "{name}: its name and its --eta disagree"
+        );
+        assert_eq!(
+            variant.contains("configA"),
+            flags.contains(&"hidden=128"),
+            "{name}: its name and its network disagree"
+        );
+    }
+    assert_eq!(
+        names.len(),
+        40,
+        "the script's header and README say 40 runs"
     );
 }
