@@ -7,6 +7,7 @@
 # finished runs are skipped, an interrupted one resumes from its checkpoint.
 #   bash scripts/tuning-curves.sh [JOBS]        (JOBS runs side by side, one thread each; default 2)
 #   bash scripts/tuning-curves.sh --list        (print the runs, run nothing)
+#   ONLY='REGEX' bash scripts/tuning-curves.sh  (only the runs whose name matches, e.g. '.*-s100')
 # Then: ablate curves results/issue11/curves-20k (curves.md and one SVG per dataset).
 set -euo pipefail
 jobs=${1:-2}
@@ -67,5 +68,6 @@ run_one() {
 }
 export -f run_one
 export bin data out
-runs | xargs -P "$jobs" -L 1 bash -c 'run_one "$@"' _
+selected=$(runs | grep -E -- "^(${ONLY:-.*}) ") || { echo "no run's name matches ONLY='$ONLY'" >&2; exit 2; }
+echo "$selected" | xargs -P "$jobs" -L 1 bash -c 'run_one "$@"' _
 "$bin/ablate" curves "$out"
