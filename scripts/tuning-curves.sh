@@ -10,9 +10,7 @@
 #   ONLY='REGEX' bash scripts/tuning-curves.sh  (only the runs whose name matches, e.g. '.*-s100')
 # Then: ablate curves results/issue11/curves-20k (curves.md and one SVG per dataset).
 set -euo pipefail
-jobs=${1:-2}
-bin="${CARGO_TARGET_DIR:-target}/release"
-data=${DATA:-data/quick}
+source "$(dirname "$0")/tuning-lib.sh"
 out=${OUT:-results/issue11/curves-20k}
 mazes=(maze2d-umaze-v1 maze2d-medium-v1 maze2d-large-v1)
 bodies=(hopper-like-medium-replay-v0 walker2d-like-medium-replay-v0)
@@ -37,37 +35,4 @@ runs() {
   echo "hopper-like-medium-replay-v0-dt-configA-s100 hopper-like-medium-replay-v0 --method dt $a --eval-episodes 10"
 }
 
-if [ "$jobs" = "--list" ]; then
-  runs
-  exit 0
-fi
-
-cargo build --release --bin collect --bin train --bin ablate
-mkdir -p "$out"
-# The quick preset's datasets (ablate collects the same ones into the same place; 200k maze
-# transitions is the quick preset's `maze_transitions`).
-for id in "${mazes[@]}"; do
-  [ -f "$data/$id/manifest.json" ] || "$bin/collect" "$id" --steps 200000 --out "$data/$id"
-done
-for id in "${bodies[@]}"; do
-  [ -f "$data/$id/manifest.json" ] || "$bin/collect" "$id" --out "$data/$id"
-done
-
-run_one() {
-  local name=$1 id=$2
-  shift 2
-  if [ -f "$out/$name/result.json" ]; then
-    echo "done already: $name"
-    return 0
-  fi
-  echo "$(date -u +%H:%M:%S) start $name"
-  RAYON_NUM_THREADS=1 "$bin/train" --dataset "$data/$id" --out "$out/$name" "$@" \
-    > "$out/$name.log" 2>&1 || { echo "FAILED $name (see $out/$name.log)"; return 1; }
-  rm -rf "$out/$name/checkpoint" "$out/$name.log"
-  echo "$(date -u +%H:%M:%S) done $name"
-}
-export -f run_one
-export bin data out
-selected=$(runs | grep -E -- "^(${ONLY:-.*}) ") || { echo "no run's name matches ONLY='$ONLY'" >&2; exit 2; }
-echo "$selected" | xargs -P "$jobs" -L 1 bash -c 'run_one "$@"' _
-"$bin/ablate" curves "$out"
+tuning_main "$@"

@@ -1,7 +1,8 @@
 //! `ablate` end to end at the smoke preset: a whole table with every cell filled and a
 //! picture, and a run killed mid-way that completes on a rerun without redoing finished runs;
-//! `scripts/reproduce.sh`, which must name every table; and `scripts/tuning-curves.sh`, whose
-//! runs must be named as `ablate curves` groups them and use only tuning seeds.
+//! `scripts/reproduce.sh`, which must name every table; and the tuning scripts
+//! (`scripts/tuning-*.sh`), whose runs must be named as `ablate curves` groups them and use only
+//! tuning seeds.
 
 mod common;
 #[cfg(feature = "rerun")]
@@ -193,16 +194,13 @@ fn reproduce_sh_runs_every_table() {
     );
 }
 
-/// `scripts/tuning-curves.sh --list`: every run is named as `ablate curves` groups it
-/// (`<dataset>-<variant>-s<seed>`, the variant saying what its flags do), trains on a dataset
-/// `collect` knows, and uses a tuning seed (100 and up), never one the reported tables use.
-#[test]
-fn tuning_curves_sh_names_its_runs_and_uses_only_tuning_seeds() {
+/// A tuning script's `--list` (`scripts/tuning-*.sh`): every run is named as `ablate curves`
+/// groups it (`<dataset>-<variant>-s<seed>`, the variant saying what its flags do), trains on a
+/// dataset `collect` knows, and uses a tuning seed (100 and up), never one the reported tables
+/// use. Returns the run names.
+fn tuning_runs(script: &str) -> std::collections::BTreeSet<String> {
     let out = Command::new("bash")
-        .arg(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/scripts/tuning-curves.sh"
-        ))
+        .arg(format!("{}/scripts/{script}", env!("CARGO_MANIFEST_DIR")))
         .arg("--list")
         .output()
         .unwrap();
@@ -214,7 +212,7 @@ fn tuning_curves_sh_names_its_runs_and_uses_only_tuning_seeds() {
         let words: Vec<&str> = line.split_whitespace().collect();
         let (name, dataset, flags) = (words[0], words[1], &words[2..]);
         let flag = |f: &str| flags.iter().position(|w| *w == f).map(|i| flags[i + 1]);
-        assert!(names.insert(name), "{name} is listed twice");
+        assert!(names.insert(name.to_string()), "{name} is listed twice");
         assert!(
             known.iter().any(|k| k == dataset),
             "{dataset} is no dataset id"
@@ -233,9 +231,10 @@ fn tuning_curves_sh_names_its_runs_and_uses_only_tuning_seeds() {
             variant.starts_with(method),
             "{name} trains --method {method}"
         );
+        let named_eta = variant.split('-').find_map(|part| part.strip_prefix("eta"));
         assert_eq!(
-            variant.contains("eta0.1"),
-            flag("--eta") == Some("0.1"),
+            named_eta,
+            flag("--eta"),
             "{name}: its name and its --eta disagree"
         );
         assert_eq!(
@@ -244,9 +243,59 @@ fn tuning_curves_sh_names_its_runs_and_uses_only_tuning_seeds() {
             "{name}: its name and its network disagree"
         );
     }
+    names
+}
+
+#[test]
+fn tuning_curves_sh_names_its_runs_and_uses_only_tuning_seeds() {
     assert_eq!(
-        names.len(),
+        tuning_runs("tuning-curves.sh").len(),
         40,
         "the script's header and README say 40 runs"
     );
+}
+
+/// `scripts/tuning-quick-eta.sh` runs the quick preset's dense medium-replay cells as `ablate`
+/// does (3000 steps, evaluated every 1500, 10 episodes, QT's critic 3×256): the paper's η,
+/// η 0.1 and DT on both bodies and three tuning seeds.
+#[test]
+fn tuning_quick_eta_sh_runs_the_quick_cells_on_tuning_seeds() {
+    let names = tuning_runs("tuning-quick-eta.sh");
+    assert_eq!(names.len(), 18);
+    for body in ["hopper", "walker2d"] {
+        for variant in ["qt", "qt-eta0.1", "dt"] {
+            for seed in 100..=102 {
+                let name = format!("{body}-like-medium-replay-v0-{variant}-s{seed}");
+                assert!(names.contains(&name), "{name} is missing");
+            }
+        }
+    }
+    let preset = qtbench::ablate::presets::preset("quick").unwrap();
+    let listing = Command::new("bash")
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/scripts/tuning-quick-eta.sh"
+        ))
+        .arg("--list")
+        .output()
+        .unwrap()
+        .stdout;
+    let expected = format!(
+        "--steps {} --eval-every {} --eval-episodes {}",
+        preset.steps, preset.eval_every, preset.locomotion_episodes
+    );
+    for line in String::from_utf8(listing).unwrap().lines() {
+        assert!(line.contains(&expected), "{line} is not the quick budget");
+        let critic = preset.train_overrides(
+            if line.contains("--method qt") {
+                "qt"
+            } else {
+                "dt"
+            },
+            "hopper-like-medium-replay-v0",
+        );
+        for set in critic {
+            assert!(line.contains(&format!("--set {set}")), "{line} lacks {set}");
+        }
+    }
 }

@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# Shared by the tuning scripts (sourced, not run): each defines `runs` (one line per run:
+# NAME DATASET TRAIN-FLAGS..., on tuning seeds 100 and up only) and the variables below, then
+# calls `tuning_main "$@"`. Finished runs are skipped; an interrupted one resumes from its
+# checkpoint, so rerunning a script continues it.
+#   JOBS         runs side by side, one thread each (first argument; default 2)
+#   --list       print the runs, run nothing
+#   ONLY=REGEX   only the runs whose name matches
+#   mazes, bodies  the datasets the runs train on (collected first if missing)
+#   out          where each run's directory goes (result.json and log.jsonl are what lands)
+
+tuning_main() {
+  local jobs=${1:-2}
+  if [ "$jobs" = "--list" ]; then
+    runs
+    return 0
+  fi
+  bin="${CARGO_TARGET_DIR:-target}/release"
+  data=${DATA:-data/quick}
+  cargo build --release --bin collect --bin train --bin ablate
+  mkdir -p "$out"
+  # The quick preset's datasets (ablate collects the same ones into the same place; 200k maze
+  # transitions is the quick preset's `maze_transitions`).
+  local id
+  for id in "${mazes[@]}"; do
+    [ -f "$data/$id/manifest.json" ] || "$bin/collect" "$id" --steps 200000 --out "$data/$id"
+  done
+  for id in "${bodies[@]}"; do
+    [ -f "$data/$id/manifest.json" ] || "$bin/collect" "$id" --out "$data/$id"
+  done
+  export -f run_one
+  export bin data out
+  local selected
+  selected=$(runs | grep -E -- "^(${ONLY:-.*}) ") || {
+    echo "no run's name matches ONLY='$ONLY'" >&2
+    exit 2
+  }
+  echo "$selected" | xargs -P "$jobs" -L 1 bash -c 'run_one "$@"' _
+  "$bin/ablate" curves "$out"
+}
+
+run_one() {
+  local name=$1 id=$2
+  shift 2
+  # Several instances may share one queue (say, one started per core as each frees up): a
+  # run belongs to whoever holds its lock, which the kernel drops when that process ends.
+  exec 9> "$out/$name.lock"
+  if ! flock -n 9; then
+    echo "running elsewhere: $name"
+    return 0
+  fi
+  if [ -f "$out/$name/result.json" ]; then
+    echo "done already: $name"
+    rm -f "$out/$name.lock"
+    return 0
+  fi
+  echo "$(date -u +%H:%M:%S) start $name"
+  RAYON_NUM_THREADS=1 "$bin/train" --dataset "$data/$id" --out "$out/$name" "$@" \
+    > "$out/$name.log" 2>&1 || { echo "FAILED $name (see $out/$name.log)"; return 1; }
+  rm -rf "$out/$name/checkpoint" "$out/$name.log" "$out/$name.lock"
+  echo "$(date -u +%H:%M:%S) done $name"
+}
