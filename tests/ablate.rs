@@ -104,6 +104,49 @@ fn the_smoke_stitching_table_fills_every_cell_and_draws_its_picture() {
             assert!(entities.contains(path), "{path} missing from {entities:?}");
         }
     }
+
+    // A record made with settings its cell no longer has (here: fewer steps) is out of date:
+    // the rerun moves it to superseded/ and runs that cell again, and only that one.
+    let stale = dir.join("umaze--DT-s0.json");
+    let mut record: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&stale).unwrap()).unwrap();
+    record["preset"]["steps"] = serde_json::json!(10);
+    std::fs::write(&stale, serde_json::to_vec(&record).unwrap()).unwrap();
+    let report = Command::new(env!("CARGO_BIN_EXE_ablate"))
+        .args(["report", "stitching", "--preset", "smoke", "--results"])
+        .arg(&results)
+        .output()
+        .unwrap();
+    assert!(report.status.success(), "{}", stderr(&report));
+    assert!(
+        stderr(&report).contains("1 of 32 records"),
+        "the report leaves the stale record out: {}",
+        stderr(&report)
+    );
+    let rerun = ablate(&results, &data).output().unwrap();
+    assert!(rerun.status.success(), "{}", stderr(&rerun));
+    assert!(stderr(&rerun).contains("1 to do"), "{}", stderr(&rerun));
+    let superseded = records(&dir.join("superseded"));
+    assert_eq!(superseded.len(), 1, "{superseded:?}");
+    assert!(superseded.keys().all(|k| k.starts_with("umaze--DT-s0@")));
+    let redone: serde_json::Value =
+        serde_json::from_slice(&records(&dir)["umaze--DT-s0.json"]).unwrap();
+    assert_eq!(redone["preset"]["steps"], 20);
+    for (name, bytes) in &before {
+        if name != "umaze--DT-s0.json" {
+            assert_eq!(&records(&dir)[name], bytes, "{name} was redone");
+        }
+    }
+
+    // An overridden preset keeps its runs apart from the named preset's.
+    let other = ablate(&results, &data)
+        .args(["--set", "steps=30", "--shard", "1/32"])
+        .output()
+        .unwrap();
+    assert!(other.status.success(), "{}", stderr(&other));
+    assert!(stderr(&other).contains("1 to do"), "{}", stderr(&other));
+    assert_eq!(records(&results.join("stitching/smoke+steps=30")).len(), 1);
+    assert_eq!(records(&dir).len(), 32);
 }
 
 #[test]
@@ -286,16 +329,18 @@ fn tuning_quick_eta_sh_runs_the_quick_cells_on_tuning_seeds() {
     );
     for line in String::from_utf8(listing).unwrap().lines() {
         assert!(line.contains(&expected), "{line} is not the quick budget");
-        let critic = preset.train_overrides(
-            if line.contains("--method qt") {
-                "qt"
-            } else {
-                "dt"
-            },
-            "hopper-like-medium-replay-v0",
-        );
-        for set in critic {
-            assert!(line.contains(&format!("--set {set}")), "{line} lacks {set}");
+        // The preset's flags for that cell, η aside (η is what the script varies).
+        let sparse = qtbench::ablate::table("sparse-reward").unwrap();
+        let column = if line.contains("--method qt") {
+            "QT"
+        } else {
+            "DT"
+        };
+        let cell = sparse.cell("hopper-medium-replay dense", column).unwrap();
+        let flags = preset.train_flags(cell);
+        for pair in flags.chunks(2).filter(|pair| pair[0] == "--set") {
+            let pair = pair.join(" ");
+            assert!(line.contains(&pair), "{line} lacks {pair}");
         }
     }
 }

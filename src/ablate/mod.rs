@@ -58,14 +58,41 @@ pub fn parse_shard(text: &str) -> Result<(usize, usize), String> {
     Ok((i, n))
 }
 
-/// Where a table's files live: `<results>/<table>/<preset>/`.
+/// Where a table's files live: `<results>/<table>/<preset>/`, the preset named with its
+/// overridden fields (`quick+steps=5000`), so runs at other settings never mix with these.
 pub fn table_dir(results: &Path, table: &Table, preset: &Preset) -> PathBuf {
-    results.join(table.name).join(&preset.name)
+    results.join(table.name).join(preset.variant_name())
 }
 
-/// The dataset directory of `dataset` at `preset`: `<data>/<preset>/<dataset>`.
+/// The dataset directory of `dataset` at `preset`: `<data>/<preset>/<dataset>` (the preset
+/// named with its size override, if it has one for this dataset).
 pub fn dataset_dir(data: &Path, preset: &Preset, dataset: &str) -> PathBuf {
-    data.join(&preset.name).join(dataset)
+    data.join(preset.dataset_variant(dataset)).join(dataset)
+}
+
+/// `train`'s arguments for one run, its directories aside (RTG targets still as fractions of
+/// the expert return).
+fn run_flags(cell: &Cell, seed: u64, preset: &Preset) -> Vec<Arg> {
+    let mut flags: Vec<Arg> = [
+        "--method",
+        &cell.method,
+        "--preset",
+        &preset.network,
+        "--steps",
+        &preset.steps.to_string(),
+        "--eval-every",
+        &preset.eval_every.to_string(),
+        "--eval-episodes",
+        &preset.episodes(&cell.dataset).to_string(),
+        "--seed",
+        &seed.to_string(),
+    ]
+    .into_iter()
+    .map(|a| Arg::Plain(a.to_string()))
+    .collect();
+    flags.extend(preset.train_flags(cell).into_iter().map(Arg::Plain));
+    flags.extend(cell.args.iter().cloned());
+    flags
 }
 
 /// `train`'s arguments for one run (the dataset, output and cache directories given); the
@@ -82,30 +109,15 @@ pub fn train_args(
     let mut args: Vec<String> = vec![
         "--dataset".into(),
         dataset.display().to_string(),
-        "--method".into(),
-        cell.method.clone(),
-        "--preset".into(),
-        preset.network.clone(),
-        "--steps".into(),
-        preset.steps.to_string(),
-        "--eval-every".into(),
-        preset.eval_every.to_string(),
-        "--eval-episodes".into(),
-        preset.episodes(&cell.dataset).to_string(),
-        "--seed".into(),
-        seed.to_string(),
         "--out".into(),
         out.display().to_string(),
     ];
     if matches!(cell.method.as_str(), "cql" | "qdt") {
         args.extend(["--cache-dir".into(), cache.display().to_string()]);
     }
-    for set in preset.train_overrides(&cell.method, &cell.dataset) {
-        args.extend(["--set".into(), set]);
-    }
-    for arg in &cell.args {
-        match arg {
-            Arg::Plain(a) => args.push(a.clone()),
+    for flag in run_flags(cell, seed, preset) {
+        match flag {
+            Arg::Plain(a) => args.push(a),
             Arg::RtgFraction(f) => {
                 args.push("--set".into());
                 args.push(format!("rtg_targets=[{:.1}]", f * expert_return));
@@ -115,9 +127,41 @@ pub fn train_args(
     args
 }
 
+/// What decides a run's outcome at `preset`: `train`'s arguments without its directories, and
+/// the size of the data it trains on. A finished run whose key differs from the one its
+/// cell has now (a preset or table changed in the code) is out of date.
+pub fn run_key(cell: &Cell, seed: u64, preset: &Preset) -> String {
+    let flags: Vec<String> = run_flags(cell, seed, preset)
+        .into_iter()
+        .map(|flag| match flag {
+            Arg::Plain(a) => a,
+            Arg::RtgFraction(f) => format!("rtg_targets=[{f} × expert return]"),
+        })
+        .collect();
+    let size = preset
+        .transitions(&cell.dataset)
+        .map_or("default".to_string(), |n| n.to_string());
+    format!(
+        "{} on {} ({size} transitions)",
+        flags.join(" "),
+        cell.dataset
+    )
+}
+
+/// Whether `record` is what its cell of `table` runs at `preset` now: its cell still exists and
+/// the settings it ran with give the same [`run_key`].
+pub fn is_current(record: &report::RunRecord, table: &Table, preset: &Preset) -> bool {
+    table.cell(&record.row, &record.column).is_some_and(|cell| {
+        cell.method == record.method
+            && cell.dataset == record.dataset
+            && run_key(cell, record.seed, &record.preset) == run_key(cell, record.seed, preset)
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ablate::report::RunRecord;
 
     #[test]
     fn shards_partition_the_plan() {
@@ -165,5 +209,198 @@ mod tests {
         assert!(!joined.contains("critic_hidden"), "{joined}");
         let joined = args_of("sparse-reward", "hopper-medium dense", "DT", 0, 1.0);
         assert!(!joined.contains("critic_hidden"), "{joined}");
+    }
+
+    fn record_of(table: &Table, row: &str, column: &str, seed: u64, p: &Preset) -> RunRecord {
+        let cell = table.cell(row, column).unwrap();
+        RunRecord {
+            table: table.name.into(),
+            row: row.into(),
+            column: column.into(),
+            method: cell.method.clone(),
+            dataset: cell.dataset.clone(),
+            dataset_sha256: "0".into(),
+            seed,
+            preset: p.clone(),
+            git_revision: "test".into(),
+            last: 0.0,
+            best: 0.0,
+            wall_seconds: 1.0,
+            train_result: serde_json::Value::Null,
+        }
+    }
+
+    #[test]
+    fn a_record_is_current_only_while_its_cell_runs_what_it_ran() {
+        let t = table("stitching").unwrap();
+        let quick = preset("quick").unwrap();
+        let r = record_of(&t, "medium", "QT", 1, &quick);
+        assert!(is_current(&r, &t, &quick));
+        // Another seed list is the same table.
+        let fewer_seeds = quick.clone().with_overrides(&["seeds=[1]".into()]).unwrap();
+        assert!(is_current(&r, &t, &fewer_seeds));
+        for changed in [
+            "steps=5000",
+            "eval_every=1000",
+            "maze_episodes=10",
+            "network=paper",
+        ] {
+            let other = quick.clone().with_overrides(&[changed.into()]).unwrap();
+            assert!(!is_current(&r, &t, &other), "{changed}");
+        }
+        // The data's size is part of what a run was.
+        let smaller = quick
+            .clone()
+            .with_overrides(&["maze_transitions=1000".into()])
+            .unwrap();
+        assert!(!is_current(&r, &t, &smaller));
+        // A locomotion-only field leaves maze runs current.
+        let narrow = quick
+            .clone()
+            .with_overrides(&["locomotion_critic_hidden=64".into()])
+            .unwrap();
+        assert!(is_current(&r, &t, &narrow));
+        let body = table("sparse-reward").unwrap();
+        let r = record_of(&body, "hopper-medium dense", "QT", 0, &quick);
+        assert!(is_current(&r, &body, &quick));
+        assert!(!is_current(&r, &body, &narrow));
+        // A record of a cell the table no longer has, or of another method, is not current.
+        let mut gone = record_of(&t, "medium", "QT", 1, &quick);
+        gone.row = "no-such-row".into();
+        assert!(!is_current(&gone, &t, &quick));
+        let mut other_method = record_of(&t, "medium", "QT", 1, &quick);
+        other_method.method = "dt".into();
+        assert!(!is_current(&other_method, &t, &quick));
+    }
+
+    #[test]
+    fn an_overridden_preset_names_its_own_directories() {
+        let t = table("stitching").unwrap();
+        let quick = preset("quick").unwrap();
+        let (results, data) = (Path::new("r"), Path::new("d"));
+        assert_eq!(
+            table_dir(results, &t, &quick),
+            Path::new("r/stitching/quick")
+        );
+        let seeds = quick.clone().with_overrides(&["seeds=[7]".into()]).unwrap();
+        assert_eq!(
+            table_dir(results, &t, &seeds),
+            Path::new("r/stitching/quick")
+        );
+        let longer = quick
+            .clone()
+            .with_overrides(&["steps=5000".into(), "eval_every=2500".into()])
+            .unwrap();
+        assert_eq!(
+            table_dir(results, &t, &longer),
+            Path::new("r/stitching/quick+eval_every=2500+steps=5000")
+        );
+        assert_eq!(
+            dataset_dir(data, &longer, "maze2d-umaze-v1"),
+            Path::new("d/quick/maze2d-umaze-v1"),
+            "steps do not change the data"
+        );
+        let small = quick
+            .clone()
+            .with_overrides(&["maze_transitions=1000".into()])
+            .unwrap();
+        assert_eq!(
+            dataset_dir(data, &small, "maze2d-umaze-v1"),
+            Path::new("d/quick+transitions=1000/maze2d-umaze-v1")
+        );
+        assert_eq!(
+            dataset_dir(data, &small, "hopper-like-medium-v0"),
+            Path::new("d/quick/hopper-like-medium-v0")
+        );
+        let paper_size = quick
+            .clone()
+            .with_overrides(&["maze_transitions=null".into()])
+            .unwrap();
+        assert_eq!(
+            dataset_dir(data, &paper_size, "maze2d-umaze-v1"),
+            Path::new("d/quick+transitions=default/maze2d-umaze-v1")
+        );
+    }
+
+    #[test]
+    fn the_quick_preset_sets_eta_only_where_the_paper_eta_would_train_the_policy() {
+        let quick = preset("quick").unwrap();
+        let flags = |name: &str, row: &str, column: &str| {
+            let t = table(name).unwrap();
+            quick.train_flags(t.cell(row, column).unwrap()).join(" ")
+        };
+        let eta = |name: &str, row: &str, column: &str| {
+            let t = table(name).unwrap();
+            let cell = t.cell(row, column).unwrap();
+            let (d, o, c) = (Path::new("d"), Path::new("o"), Path::new("c"));
+            let args = train_args(cell, 0, &quick, d, o, c, 1.0);
+            let etas: Vec<&String> = args
+                .iter()
+                .zip(args.iter().skip(1))
+                .filter(|(flag, _)| *flag == "--eta")
+                .map(|(_, value)| value)
+                .collect();
+            assert!(etas.len() <= 1, "{name}/{row}/{column}: {args:?}");
+            etas.first().map(|v| v.to_string())
+        };
+        let tuned = Some("0.1".to_string());
+        assert_eq!(
+            eta("sparse-reward", "hopper-medium-replay dense", "QT"),
+            tuned
+        );
+        assert_eq!(
+            flags("sparse-reward", "walker2d-medium dense", "QT"),
+            "--set critic_hidden=256 --eta 0.1"
+        );
+        // Delayed reward keeps train's default; the mazes and the baselines take no η.
+        assert_eq!(
+            eta("sparse-reward", "hopper-medium-replay delayed", "QT"),
+            None
+        );
+        assert_eq!(eta("stitching", "medium", "QT"), None);
+        assert_eq!(
+            eta("sparse-reward", "hopper-medium-replay dense", "DT"),
+            None
+        );
+        assert_eq!(
+            eta("sparse-reward", "hopper-medium-replay dense", "CQL"),
+            None
+        );
+        // A cell that sets its own η keeps it; one whose policy trains without Q gets none.
+        assert_eq!(eta("eta", "dense", "η 2"), Some("2".to_string()));
+        assert_eq!(eta("eta", "delayed", "η 3"), Some("3".to_string()));
+        assert_eq!(
+            eta("components", "3 CTP, no Q", "walker2d-medium-replay"),
+            None
+        );
+        assert_eq!(
+            eta(
+                "components",
+                "4 CTP + n-step Q, infer only",
+                "walker2d-medium-replay"
+            ),
+            None
+        );
+        assert_eq!(
+            eta(
+                "components",
+                "7 CTP + n-step Q, train and infer (QT)",
+                "walker2d-medium-replay"
+            ),
+            tuned
+        );
+        assert_eq!(eta("horizon", "QT", "K 80"), tuned);
+        assert_eq!(eta("rtg", "QT*", "RTG 3000"), tuned);
+        assert_eq!(eta("rtg", "DT", "RTG 3000"), None);
+        // The other presets keep the paper's η everywhere.
+        for name in ["smoke", "paper"] {
+            let p = preset(name).unwrap();
+            let t = table("sparse-reward").unwrap();
+            let cell = t.cell("hopper-medium-replay dense", "QT").unwrap();
+            assert!(
+                !p.train_flags(cell).contains(&"--eta".to_string()),
+                "{name}"
+            );
+        }
     }
 }

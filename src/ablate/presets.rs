@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::tables::{Arg, Cell};
+
 /// Everything a preset decides; any field can be overridden (`ablate --set FIELD=VALUE`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Preset {
@@ -25,6 +27,11 @@ pub struct Preset {
     /// policy). Passed to every QT cell on a locomotion dataset as `--set critic_hidden=N`.
     #[serde(default)]
     pub locomotion_critic_hidden: Option<usize>,
+    /// QT's η on dense-reward locomotion cells (None: `train`'s default, the paper's Table 9
+    /// value). Passed as `--eta` to every such QT cell whose Q term trains the policy and that
+    /// sets no η of its own; delayed-reward cells keep `train`'s 0.01 (the paper's setting).
+    #[serde(default)]
+    pub dense_locomotion_eta: Option<f64>,
 }
 
 /// Every preset's name.
@@ -41,6 +48,12 @@ pub const PRESET_NAMES: [&str; 3] = ["smoke", "quick", "paper"];
 /// at 3×64 the critic over-estimated the Monte-Carlo return by +118/+312/+15 and QT ended at
 /// 11.8 ± 10.8 after 5k steps, 6.5 ± 2.1 at 3k; at 3×256 by +16/+7/+9, ending at 24.5 ± 4.8,
 /// 12.5 ± 9.1 at 3k; DT 27.7 ± 2.4). 256 is the official critic width at paper size.
+///
+/// Its η on the dense bodies is 0.1 instead of the paper's (hopper 3, walker2d 2): on the
+/// tuning seeds at this budget (`scripts/tuning-quick-eta.sh`, 3000 steps, critic 3×256, last
+/// evaluation) QT scored 24.4 ± 5.2 at η 0.1 against 10.8 ± 9.8 at η 3 on hopper-like
+/// medium-replay, and 26.5 ± 2.3 against 7.9 ± 4.2 at η 2 on walker2d-like medium-replay (DT:
+/// 30.8 ± 12.9 and 19.3 ± 1.9). The paper's η were tuned for 100k steps at paper size.
 pub fn preset(name: &str) -> Result<Preset, String> {
     match name {
         "smoke" => Ok(Preset {
@@ -54,6 +67,7 @@ pub fn preset(name: &str) -> Result<Preset, String> {
             maze_transitions: Some(3_000),
             locomotion_transitions: Some(3_000),
             locomotion_critic_hidden: None,
+            dense_locomotion_eta: None,
         }),
         "quick" => Ok(Preset {
             name: "quick".into(),
@@ -66,6 +80,7 @@ pub fn preset(name: &str) -> Result<Preset, String> {
             maze_transitions: Some(200_000),
             locomotion_transitions: None,
             locomotion_critic_hidden: Some(256),
+            dense_locomotion_eta: Some(0.1),
         }),
         "paper" => Ok(Preset {
             name: "paper".into(),
@@ -78,6 +93,7 @@ pub fn preset(name: &str) -> Result<Preset, String> {
             maze_transitions: None,
             locomotion_transitions: None,
             locomotion_critic_hidden: None,
+            dense_locomotion_eta: None,
         }),
         other => Err(format!(
             "unknown preset `{other}`; known: {}",
@@ -99,13 +115,69 @@ impl Preset {
         }
     }
 
-    /// `train --set` overrides the preset adds to a cell of `method` on `dataset`.
-    pub fn train_overrides(&self, method: &str, dataset: &str) -> Vec<String> {
-        match self.locomotion_critic_hidden {
-            Some(width) if method == "qt" && !Self::is_maze(dataset) => {
-                vec![format!("critic_hidden={width}")]
+    /// The `train` flags the preset adds to `cell` (before the cell's own).
+    pub fn train_flags(&self, cell: &Cell) -> Vec<String> {
+        let mut flags = Vec::new();
+        if cell.method != "qt" || Self::is_maze(&cell.dataset) {
+            return flags;
+        }
+        if let Some(width) = self.locomotion_critic_hidden {
+            flags.extend(["--set".to_string(), format!("critic_hidden={width}")]);
+        }
+        let has = |flag: &str| cell.args.iter().any(|a| *a == Arg::Plain(flag.into()));
+        let delayed = cell
+            .dataset
+            .ends_with(qtbench_datasets::collect::DELAYED_SUFFIX);
+        if let Some(eta) = self.dense_locomotion_eta {
+            if !delayed && !has("--eta") && !has("--no-train-q") {
+                flags.extend(["--eta".to_string(), eta.to_string()]);
             }
-            _ => Vec::new(),
+        }
+        flags
+    }
+
+    /// `field=value` for every field where this preset differs from the named preset it
+    /// started from, sorted, the seeds aside (a seed subset is the same table): so a table run
+    /// with overrides keeps its records apart from the named preset's.
+    pub fn overridden_fields(&self) -> Vec<String> {
+        let (Ok(base), Ok(serde_json::Value::Object(mine))) =
+            (preset(&self.name), serde_json::to_value(self))
+        else {
+            return Vec::new();
+        };
+        let base = serde_json::to_value(base).expect("a preset serialises");
+        let mut fields: Vec<String> = mine
+            .iter()
+            .filter(|(key, value)| *key != "seeds" && base.get(key.as_str()) != Some(value))
+            .map(|(key, value)| match value {
+                serde_json::Value::String(text) => format!("{key}={text}"),
+                other => format!("{key}={other}"),
+            })
+            .collect();
+        fields.sort();
+        fields
+    }
+
+    /// The preset's directory name under a table's results: `quick`, or
+    /// `quick+steps=5000` when fields are overridden.
+    pub fn variant_name(&self) -> String {
+        std::iter::once(self.name.clone())
+            .chain(self.overridden_fields())
+            .collect::<Vec<_>>()
+            .join("+")
+    }
+
+    /// The directory name of the preset's datasets of `dataset`: the preset's name, unless an
+    /// override changes this dataset's size (`quick+transitions=50000`), so data collected at
+    /// one size is never trained on as another.
+    pub fn dataset_variant(&self, dataset: &str) -> String {
+        let named = preset(&self.name).ok().map(|p| p.transitions(dataset));
+        match (named, self.transitions(dataset)) {
+            (Some(named), mine) if named != mine => {
+                let size = mine.map_or("default".to_string(), |n| n.to_string());
+                format!("{}+transitions={size}", self.name)
+            }
+            _ => self.name.clone(),
         }
     }
 

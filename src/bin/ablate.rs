@@ -24,7 +24,8 @@ use qtbench_datasets::format::write_atomic;
 /// and evaluates every (cell, seed) with `train` (resumable: a rerun skips finished runs and
 /// resumes a half-done one from its checkpoint), writes one JSON file per finished run under
 /// <results>/<table>/<preset>/, then the report (report.md, report.csv, report.svg) beside
-/// them.
+/// them. A preset with `--set` overrides writes its own directory (<preset>+<field>=<value>);
+/// records a preset or cell no longer matches move to superseded/ and run again.
 ///
 /// `ablate curves DIR` reads every `train` run under DIR (a directory with a result.json),
 /// groups seeds of a variant (`<dataset>-<variant>-s<seed>`) and writes DIR/curves.md and one
@@ -148,8 +149,7 @@ fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Result<()> {
         }
         let table = plan::table(name).map_err(|e| anyhow!(e))?;
         let runs = plan::plan(&table, preset);
-        let records = report::read_records(&plan::table_dir(results, &table, preset))
-            .map_err(|e| anyhow!(e))?;
+        let records = current_records(&plan::table_dir(results, &table, preset), &table, preset)?;
         let seconds: f64 = runs
             .iter()
             .map(|r| {
@@ -169,11 +169,9 @@ fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Result<()> {
         );
         println!("  datasets: {}", table.datasets().join(", "));
         for cell in &table.cells {
-            let preset_sets = preset
-                .train_overrides(&cell.method, &cell.dataset)
+            let args: Vec<String> = preset
+                .train_flags(cell)
                 .into_iter()
-                .flat_map(|set| ["--set".to_string(), set]);
-            let args: Vec<String> = preset_sets
                 .chain(cell.args.iter().map(|a| match a {
                     plan::Arg::Plain(s) => s.clone(),
                     plan::Arg::RtgFraction(f) => format!("--set rtg_targets=[{f:.3} × expert]"),
@@ -321,25 +319,43 @@ fn run_table(args: &Args, table: &Table, preset: &Preset) -> Result<()> {
         let (i, n) = plan::parse_shard(shard).map_err(|e| anyhow!(e))?;
         runs = plan::shard(runs, i, n);
     }
-    let pending: Vec<Run> = runs
-        .iter()
-        .filter(|r| {
-            let path = dir.join(format!("{}.json", r.stem(table)));
-            fs::read(&path)
-                .ok()
-                .and_then(|b| serde_json::from_slice::<RunRecord>(&b).ok())
-                .is_none()
-        })
-        .cloned()
-        .collect();
+    let mut pending: Vec<Run> = Vec::new();
+    let mut out_of_date: Vec<(Run, RunRecord)> = Vec::new();
+    for run in &runs {
+        let path = dir.join(format!("{}.json", run.stem(table)));
+        match fs::read(&path)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<RunRecord>(&b).ok())
+        {
+            Some(record) if plan::is_current(&record, table, preset) => {}
+            Some(record) => {
+                out_of_date.push((run.clone(), record));
+                pending.push(run.clone());
+            }
+            None => pending.push(run.clone()),
+        }
+    }
     eprintln!(
         "{}: {} runs planned at preset {}, {} in this shard, {} to do",
         table.name,
         total_planned,
-        preset.name,
+        preset.variant_name(),
         runs.len(),
         pending.len()
     );
+    if let Some((run, record)) = out_of_date.first() {
+        let moved = supersede(&dir, table, &out_of_date)?;
+        let cell = &table.cells[run.cell];
+        eprintln!(
+            "{} finished runs were made with settings their cells no longer have; their records \
+             move to {} and they run again (e.g. {}: was `{}`, is `{}`)",
+            out_of_date.len(),
+            moved.display(),
+            run.stem(table),
+            plan::run_key(cell, run.seed, &record.preset),
+            plan::run_key(cell, run.seed, preset),
+        );
+    }
     // Datasets first (collection is itself parallel), in the table's order.
     let mut manifests = std::collections::HashMap::new();
     for run in &pending {
@@ -443,7 +459,16 @@ fn execute(
     let cell = &job.table.cells[job.run.cell];
     let stem = job.run.stem(job.table);
     let out = runs_dir.join(&stem);
+    // A half-done run of other settings cannot resume (train refuses its checkpoint): start it
+    // over. A working directory without a key predates keys; train checks its checkpoint.
+    let key = plan::run_key(cell, job.run.seed, job.preset);
+    let key_path = out.join("run-key.txt");
+    if fs::read_to_string(&key_path).is_ok_and(|k| k != key) {
+        fs::remove_dir_all(&out)
+            .with_context(|| format!("clearing {} (other settings)", out.display()))?;
+    }
     fs::create_dir_all(&out)?;
+    write_atomic(&key_path, key.as_bytes())?;
     let args = plan::train_args(
         cell,
         job.run.seed,
@@ -517,9 +542,50 @@ fn execute(
     Ok(record.last)
 }
 
+/// Moves the records of `runs` (finished with other settings) to `<dir>/superseded/`, named
+/// by their git revision, so nothing finished is lost; returns that directory.
+fn supersede(dir: &Path, table: &Table, runs: &[(Run, RunRecord)]) -> Result<PathBuf> {
+    let target = dir.join("superseded");
+    fs::create_dir_all(&target)?;
+    for (run, record) in runs {
+        let stem = run.stem(table);
+        let revision: String = record.git_revision.chars().take(12).collect();
+        let mut path = target.join(format!("{stem}@{revision}.json"));
+        let mut n = 1;
+        while path.exists() {
+            n += 1;
+            path = target.join(format!("{stem}@{revision}-{n}.json"));
+        }
+        let from = dir.join(format!("{stem}.json"));
+        fs::rename(&from, &path)
+            .with_context(|| format!("moving {} to {}", from.display(), path.display()))?;
+    }
+    Ok(target)
+}
+
+/// The records under the table's directory that its cells run now (a record of settings a
+/// cell no longer has is left out and counted).
+fn current_records(dir: &Path, table: &Table, preset: &Preset) -> Result<Vec<RunRecord>> {
+    let mut records = report::read_records(dir).map_err(|e| anyhow!(e))?;
+    let before = records.len();
+    records.retain(|r| plan::is_current(r, table, preset));
+    if records.len() < before {
+        eprintln!(
+            "{}: {} of {} records in {} were made with settings their cells no longer have; \
+             left out (`ablate {}` moves them to superseded/ and reruns them)",
+            table.name,
+            before - records.len(),
+            before,
+            dir.display(),
+            table.name
+        );
+    }
+    Ok(records)
+}
+
 fn write_report(results: &Path, table: &Table, preset: &Preset) -> Result<()> {
     let dir = plan::table_dir(results, table, preset);
-    let records = report::read_records(&dir).map_err(|e| anyhow!(e))?;
+    let records = current_records(&dir, table, preset)?;
     fs::create_dir_all(&dir)?;
     let md = report::markdown(table, preset, &records);
     write_atomic(&dir.join("report.md"), md.as_bytes())?;
@@ -567,7 +633,7 @@ fn record(args: &Args, table: &Table, preset: &Preset) -> Result<()> {
         return Ok(());
     };
     let dir = plan::table_dir(&args.results, table, preset);
-    let records = report::read_records(&dir).map_err(|e| anyhow!(e))?;
+    let records = current_records(&dir, table, preset)?;
     let rec = rerun::RecordingStreamBuilder::new("qtbench-ablate").save(path)?;
     let mut mazes_drawn = std::collections::HashSet::new();
     for r in &records {
