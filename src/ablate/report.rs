@@ -101,9 +101,17 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
          D4RL; qtbench's environments are re-creations, so only orderings compare). Bold: the {} best last score.\n\n",
         preset.name,
         preset.network,
-        preset
-            .locomotion_critic_hidden
-            .map_or(String::new(), |w| format!(", QT's critic {w} wide on the bodies")),
+        [
+            preset
+                .locomotion_critic_hidden
+                .map(|w| format!(", QT's critic {w} wide on the bodies")),
+            preset
+                .dense_locomotion_eta
+                .map(|eta| format!(", QT's η {eta} on the dense bodies where a cell sets none")),
+        ]
+        .into_iter()
+        .flatten()
+        .collect::<String>(),
         preset.steps,
         preset.eval_every,
         preset.maze_episodes,
