@@ -138,9 +138,7 @@ pub fn run_key(cell: &Cell, seed: u64, preset: &Preset) -> String {
             Arg::RtgFraction(f) => format!("rtg_targets=[{f} × expert return]"),
         })
         .collect();
-    let size = preset
-        .transitions(&cell.dataset)
-        .map_or("default".to_string(), |n| n.to_string());
+    let size = preset.size_label(&cell.dataset);
     format!(
         "{} on {} ({size} transitions)",
         flags.join(" "),

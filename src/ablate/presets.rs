@@ -174,11 +174,16 @@ impl Preset {
         let named = preset(&self.name).ok().map(|p| p.transitions(dataset));
         match (named, self.transitions(dataset)) {
             (Some(named), mine) if named != mine => {
-                let size = mine.map_or("default".to_string(), |n| n.to_string());
-                format!("{}+transitions={size}", self.name)
+                format!("{}+transitions={}", self.name, self.size_label(dataset))
             }
             _ => self.name.clone(),
         }
+    }
+
+    /// The size of `dataset` at this preset, as names and keys spell it (`default`: collect's).
+    pub fn size_label(&self, dataset: &str) -> String {
+        self.transitions(dataset)
+            .map_or("default".to_string(), |n| n.to_string())
     }
 
     pub fn transitions(&self, dataset: &str) -> Option<usize> {
