@@ -158,7 +158,7 @@ mod tests {
     #[test]
     fn a_token_attends_only_to_itself_and_earlier_real_tokens() {
         // burn's generator is process-wide; the dropout test reseeds it and must not be interleaved.
-        let _rng = crate::qt::device_rng_lock();
+        let _rng = crate::device_rng::lock();
         let device = Device::default();
         let attn = CausalSelfAttentionConfig::new(8)
             .with_heads(2)

@@ -225,7 +225,7 @@ impl CqlTrainer {
     /// Fresh networks on `device` (a plain device; autodiff is added here), seeded by
     /// `config.seed`.
     pub fn new(config: CqlConfig, state_dim: usize, action_dim: usize, device: &Device) -> Self {
-        let _rng = crate::qt::device_rng_lock();
+        let _rng = crate::device_rng::lock();
         device.seed(config.seed);
         let device = device.clone().autodiff();
         let actor = config.actor_config(state_dim, action_dim).init(&device);
@@ -234,8 +234,8 @@ impl CqlTrainer {
         // must not interleave its own. Critics first, then the actor: the order a lone
         // process drew them in before (the critics at their target copy, the actor at its
         // first use).
-        crate::qt::initialize_now(&critic);
-        crate::qt::initialize_now(&actor);
+        crate::device_rng::initialize_now(&critic);
+        crate::device_rng::initialize_now(&actor);
         let adam = || {
             AdamConfig::new()
                 .with_epsilon(config.adam_epsilon as f32)

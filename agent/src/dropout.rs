@@ -55,7 +55,7 @@ impl DropoutRng {
         prob: f64,
         device: &Device,
     ) -> Tensor<D> {
-        let _generator = crate::qt::device_rng_lock();
+        let _generator = crate::device_rng::lock();
         device.seed(self.rng.next_u64());
         Tensor::<D>::random(shape, Distribution::Uniform(0.0, 1.0), device)
             .greater_equal_elem(prob)

@@ -102,7 +102,7 @@ mod tests {
     #[test]
     fn outputs_at_selected_tokens_equal_the_full_block_at_those_tokens() {
         // burn's generator is process-wide; the dropout test reseeds it and must not be interleaved.
-        let _rng = crate::qt::device_rng_lock();
+        let _rng = crate::device_rng::lock();
         let device = Device::default();
         let block = GptBlockConfig::new(8).with_heads(2).init(&device);
         // Two sequences of 3 steps × 3 tokens, the first with one padded step.

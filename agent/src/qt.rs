@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::critic::{CriticConfig, TwinCritic};
 use crate::ctp::{Ctp, CtpConfig, CtpOutput};
+use crate::device_rng;
 use crate::dropout::DropoutRng;
 use crate::grad_clip::clip_global_norm;
 use crate::grad_sum::sum_gradients;
@@ -477,29 +478,6 @@ fn bootstrap_values(
 /// Separates the target policy's dropout masks from the online policy's in the same step.
 const TARGET_POLICY_DROPOUT_STREAM: u64 = 0x7a26_e7d0_0b5e_c4f1;
 
-/// burn's device generator (initialisation) is process-wide: two trainers in one
-/// process would interleave their draws. Holding this lock from reseeding to the last draw
-/// keeps every run reproducible from its seed.
-static DEVICE_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-pub(crate) fn device_rng_lock() -> std::sync::MutexGuard<'static, ()> {
-    DEVICE_RNG
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner())
-}
-
-/// Draws every lazily initialised parameter of `module` now (burn initialises a parameter at
-/// its first use), so the draws happen while the caller holds [`device_rng_lock`].
-pub(crate) fn initialize_now<M: Module>(module: &M) {
-    struct Touch;
-    impl burn::module::ModuleVisitor for Touch {
-        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
-            let _ = param.val();
-        }
-    }
-    module.visit(&mut Touch);
-}
-
 impl BatchTensors {
     /// The actions `policy` predicts at every position of these windows.
     pub fn predict_with(&self, policy: &Ctp) -> Tensor<3> {
@@ -575,13 +553,13 @@ impl QtTrainer {
     /// Fresh networks on `device` (a plain device; autodiff is added here), seeded by
     /// `config.seed`.
     pub fn new(config: QtConfig, state_dim: usize, action_dim: usize, device: &Device) -> Self {
-        let _rng = device_rng_lock();
+        let _rng = device_rng::lock();
         device.seed(config.seed);
         let device = device.clone().autodiff();
         let policy = config.policy_config(state_dim, action_dim).init(&device);
         let critic = config.critic_config(state_dim, action_dim).init(&device);
-        initialize_now(&policy);
-        initialize_now(&critic);
+        device_rng::initialize_now(&policy);
+        device_rng::initialize_now(&critic);
         Self {
             ema_policy: policy.valid(),
             critic_target: critic.valid(),

@@ -168,7 +168,7 @@ mod tests {
     #[test]
     fn log_density_matches_the_change_of_variables_formula() {
         // burn's generator is process-wide; the dropout test reseeds it and must not be interleaved.
-        let _rng = crate::qt::device_rng_lock();
+        let _rng = crate::device_rng::lock();
         let device = Device::default();
         let actor = TanhGaussianConfig::new(3, 2).with_hidden(8).init(&device);
         let mean = Tensor::<2>::from_data(TensorData::new(vec![0.3f32, -1.2], [1, 2]), &device);
