@@ -9,6 +9,11 @@
 #   mazes, bodies  the datasets the runs train on (collected first if missing)
 #   out          where each run's directory goes (result.json and log.jsonl are what lands)
 
+# Whether a selected run trains on dataset $1 (the second field of its line).
+needs() {
+  awk -v id="$1" '$2 == id { found = 1 } END { exit !found }' <<< "$selected"
+}
+
 tuning_main() {
   local jobs=${1:-2}
   if [ "$jobs" = "--list" ]; then
@@ -18,23 +23,25 @@ tuning_main() {
   bin="${CARGO_TARGET_DIR:-target}/release"
   data=${DATA:-data/quick}
   cargo build --release --bin collect --bin train --bin ablate
-  mkdir -p "$out"
-  # The quick preset's datasets (ablate collects the same ones into the same place; 200k maze
-  # transitions is the quick preset's `maze_transitions`).
-  local id
-  for id in "${mazes[@]}"; do
-    [ -f "$data/$id/manifest.json" ] || "$bin/collect" "$id" --steps 200000 --out "$data/$id"
-  done
-  for id in "${bodies[@]}"; do
-    [ -f "$data/$id/manifest.json" ] || "$bin/collect" "$id" --out "$data/$id"
-  done
-  export -f run_one
-  export bin data out
   local selected
   selected=$(runs | grep -E -- "^(${ONLY:-.*}) ") || {
     echo "no run's name matches ONLY='$ONLY'" >&2
     exit 2
   }
+  mkdir -p "$out"
+  # The quick preset's datasets (ablate collects the same ones into the same place; 200k maze
+  # transitions is the quick preset's `maze_transitions`), only those the selected runs use.
+  local id
+  for id in "${mazes[@]}"; do
+    needs "$id" || continue
+    [ -f "$data/$id/manifest.json" ] || "$bin/collect" "$id" --steps 200000 --out "$data/$id"
+  done
+  for id in "${bodies[@]}"; do
+    needs "$id" || continue
+    [ -f "$data/$id/manifest.json" ] || "$bin/collect" "$id" --out "$data/$id"
+  done
+  export -f run_one
+  export bin data out
   echo "$selected" | xargs -P "$jobs" -L 1 bash -c 'run_one "$@"' _
   "$bin/ablate" curves "$out"
 }
