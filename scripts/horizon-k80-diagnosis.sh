@@ -21,6 +21,7 @@ runs() {
   echo "qt-k80-no-infer-q-s0 --eta 0.1 --no-infer-q"   # the table's training, first candidate at inference
   echo "qt-k80-no-train-q-s0 --eta 0.1 --no-train-q"   # no Q term in training, Q at inference
   echo "qt-k80-eta0.01-s0 --eta 0.01"                  # the Q term at a tenth of the weight
+  echo "qt-k80-one-step-s0 --eta 0.1 --target one-step" # critics on 1-step targets, not the window's n-step
 }
 run_one() {
   local name=$1
