@@ -16,12 +16,20 @@ cargo build --release --bin ablate --bin collect --bin train
 [ -f "$data/manifest.json" ] || "$bin/ablate" horizon --collect-only
 mkdir -p "$out"
 base="--dataset $data --method qt --preset small --steps 1500 --eval-every 1500 --eval-episodes 10
-  --seed 0 --set critic_hidden=256 --context 80"
+  --seed 0 --set critic_hidden=256"
 runs() {
-  echo "qt-k80-no-infer-q-s0 --eta 0.1 --no-infer-q"   # the table's training, first candidate at inference
-  echo "qt-k80-no-train-q-s0 --eta 0.1 --no-train-q"   # no Q term in training, Q at inference
-  echo "qt-k80-eta0.01-s0 --eta 0.01"                  # the Q term at a tenth of the weight
-  echo "qt-k80-one-step-s0 --eta 0.1 --target one-step" # critics on 1-step targets, not the window's n-step
+  # the table's training, first candidate at inference
+  echo "qt-k80-no-infer-q-s0 --context 80 --eta 0.1 --no-infer-q"
+  # no Q term in training, Q at inference
+  echo "qt-k80-no-train-q-s0 --context 80 --eta 0.1 --no-train-q"
+  # the Q term at a tenth of the weight
+  echo "qt-k80-eta0.01-s0 --context 80 --eta 0.01"
+  # critics on 1-step targets, not the window's n-step
+  echo "qt-k80-one-step-s0 --context 80 --eta 0.1 --target one-step"
+  # the table's K 20 and K 40 cells themselves (their step-1500 evaluations are in the table's
+  # records), for the critic probe and the evaluation paths the records do not keep
+  echo "qt-k20-s0 --context 20 --eta 0.1"
+  echo "qt-k40-s0 --context 40 --eta 0.1"
 }
 run_one() {
   local name=$1
