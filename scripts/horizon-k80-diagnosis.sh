@@ -35,6 +35,4 @@ runs() {
   echo "qt-k20-s0 $id $base --context 20 --eta 0.1"
   echo "qt-k40-s0 $id $base --context 40 --eta 0.1"
 }
-export -f run_one
-export bin data out
-runs | xargs -P "$jobs" -L 1 bash -c 'run_one "$@"' _
+runs | run_lines "$jobs"

@@ -40,10 +40,16 @@ tuning_main() {
     needs "$id" || continue
     [ -f "$data/$id/manifest.json" ] || "$bin/collect" "$id" --out "$data/$id"
   done
+  echo "$selected" | run_lines "$jobs"
+  "$bin/ablate" curves "$out"
+}
+
+# Runs each line of stdin (NAME DATASET TRAIN-FLAGS...) through run_one, $1 side by side;
+# needs bin, data and out set.
+run_lines() {
   export -f run_one
   export bin data out
-  echo "$selected" | xargs -P "$jobs" -L 1 bash -c 'run_one "$@"' _
-  "$bin/ablate" curves "$out"
+  xargs -P "$1" -L 1 bash -c 'run_one "$@"' _
 }
 
 run_one() {
