@@ -10,6 +10,7 @@ pub mod checkpoint;
 pub mod cql;
 pub mod critic;
 pub mod ctp;
+pub mod denormals;
 pub mod device_rng;
 pub mod devices;
 pub mod diagnostics;

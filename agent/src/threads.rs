@@ -6,11 +6,15 @@
 //! (≈ 7 % of a small-config step in the scheduler). Called from a worker of the pool, the
 //! kernels start on the calling thread, which then takes part in the work.
 
+use crate::denormals::on_tensor_thread_start;
+
 /// Runs `work` on a worker of a rayon pool with as many threads as rayon's global pool
-/// (`RAYON_NUM_THREADS` or the core count), so the tensor kernels it calls run inline.
+/// (`RAYON_NUM_THREADS` or the core count), so the tensor kernels it calls run inline. The
+/// pool's threads flush subnormal floats to zero unless told not to ([`crate::denormals`]).
 pub fn on_tensor_threads<R: Send>(work: impl FnOnce() -> R + Send) -> R {
     match rayon::ThreadPoolBuilder::new()
         .num_threads(rayon::current_num_threads())
+        .start_handler(|_| on_tensor_thread_start())
         .build()
     {
         Ok(pool) => pool.install(work),
@@ -36,6 +40,7 @@ impl SidePools {
             rayon::ThreadPoolBuilder::new()
                 .num_threads(1)
                 .thread_name(|i| format!("qtbench-side-{i}"))
+                .start_handler(|_| on_tensor_thread_start())
                 .build()
                 .ok()
         };
