@@ -7,7 +7,8 @@
 //! config-A QT run on hopper-like medium-replay fell from about 170 to about 30 training steps
 //! a minute after step 6300, with 85 % of its time in the GEMM micro-kernel (issue 11's curves).
 //! TensorFlow sets the same two flags on its CPU threads for the same reason. Flushing changes
-//! only values that are already below 1.2e-38, and it is deterministic. Set
+//! only values that are already below 1.2e-38 and is deterministic, but a run's later steps can
+//! then differ from IEEE arithmetic's in the last digits. Set
 //! `QTBENCH_KEEP_DENORMALS=1` to keep IEEE subnormals (to time the difference, or to repeat a
 //! run made before qtbench flushed them).
 
