@@ -1,4 +1,5 @@
-//! Which burn backend a run computes on: `--device cpu|ndarray|cuda[:N]|vulkan[:N|cpu]`.
+//! Which burn backend a run computes on:
+//! `--device cpu|ndarray|cuda[:N]|vulkan[:N|cpu]|wgpu[:N|cpu]`.
 //!
 //! burn 0.22 picks the backend through the [`Device`] at run time; every trainer, sampler and
 //! evaluator here takes a `Device`, so one code path serves all of them. The backends other
@@ -22,6 +23,12 @@ pub enum DeviceChoice {
     /// A Vulkan adapter through wgpu (feature `vulkan`): a discrete GPU by index, or `None`
     /// for the software adapter (Mesa's lavapipe), which runs on the host's cores.
     Vulkan(Option<usize>),
+    /// An adapter through wgpu with WGSL shaders (feature `wgpu`), on whichever graphics API
+    /// wgpu finds: a discrete GPU by index, or `None` for a software adapter. On Vulkan GPUs
+    /// `vulkan` (SPIR-V kernels) is the one to use; this one exists because Mesa's lavapipe
+    /// crashes compiling those (see the README), so WGSL is how the off-host path is tested
+    /// on a CPU.
+    Wgpu(Option<usize>),
 }
 
 impl FromStr for DeviceChoice {
@@ -45,8 +52,12 @@ impl FromStr for DeviceChoice {
             ("vulkan", None) => Ok(Self::Vulkan(Some(0))),
             ("vulkan", Some("cpu")) => Ok(Self::Vulkan(None)),
             ("vulkan", Some(i)) => Ok(Self::Vulkan(Some(number(i)?))),
+            ("wgpu", None) => Ok(Self::Wgpu(Some(0))),
+            ("wgpu", Some("cpu")) => Ok(Self::Wgpu(None)),
+            ("wgpu", Some(i)) => Ok(Self::Wgpu(Some(number(i)?))),
             _ => Err(format!(
-                "unknown device `{text}`; known: cpu, ndarray, cuda[:N], vulkan[:N], vulkan:cpu"
+                "unknown device `{text}`; known: cpu, ndarray, cuda[:N], vulkan[:N], \
+                 vulkan:cpu, wgpu[:N], wgpu:cpu"
             )),
         }
     }
@@ -60,6 +71,8 @@ impl fmt::Display for DeviceChoice {
             Self::Cuda(i) => write!(f, "cuda:{i}"),
             Self::Vulkan(Some(i)) => write!(f, "vulkan:{i}"),
             Self::Vulkan(None) => write!(f, "vulkan:cpu"),
+            Self::Wgpu(Some(i)) => write!(f, "wgpu:{i}"),
+            Self::Wgpu(None) => write!(f, "wgpu:cpu"),
         }
     }
 }
@@ -105,13 +118,8 @@ impl DeviceChoice {
             Self::Vulkan(index) => {
                 #[cfg(feature = "vulkan")]
                 {
-                    use burn::tensor::DeviceKind;
-                    let kind = match index {
-                        Some(i) => DeviceKind::DiscreteGpu(i),
-                        None => DeviceKind::Cpu,
-                    };
                     probe(
-                        Device::vulkan(kind),
+                        Device::vulkan(adapter(index)),
                         self,
                         "a Vulkan driver (for vulkan:cpu, Mesa's lavapipe: Debian's mesa-vulkan-drivers)",
                     )
@@ -120,6 +128,22 @@ impl DeviceChoice {
                 {
                     let _ = index;
                     missing("vulkan")
+                }
+            }
+            Self::Wgpu(index) => {
+                #[cfg(feature = "wgpu")]
+                {
+                    probe(
+                        Device::wgpu(adapter(index)),
+                        self,
+                        "a graphics driver wgpu can use (for wgpu:cpu, Mesa's lavapipe: \
+                         Debian's mesa-vulkan-drivers)",
+                    )
+                }
+                #[cfg(not(feature = "wgpu"))]
+                {
+                    let _ = index;
+                    missing("wgpu")
                 }
             }
         }
@@ -137,9 +161,18 @@ pub fn is_host(device: &Device) -> bool {
     plain == Device::flex()
 }
 
+/// A wgpu adapter: a discrete GPU by index, or `None` for a software one (such as lavapipe).
+#[cfg(any(feature = "vulkan", feature = "wgpu"))]
+fn adapter(index: Option<usize>) -> burn::tensor::DeviceKind {
+    match index {
+        Some(i) => burn::tensor::DeviceKind::DiscreteGpu(i),
+        None => burn::tensor::DeviceKind::Cpu,
+    }
+}
+
 /// Opens `device` with one small computation, turning the runtime's panic when the driver or
 /// the adapter is absent into an error that names what is missing.
-#[cfg(any(feature = "cuda", feature = "vulkan"))]
+#[cfg(any(feature = "cuda", feature = "vulkan", feature = "wgpu"))]
 fn probe(device: Device, choice: &DeviceChoice, needs: &str) -> Result<Device, String> {
     use burn::tensor::{Tensor, TensorData};
     let opened = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
@@ -176,12 +209,17 @@ mod tests {
             ("vulkan", DeviceChoice::Vulkan(Some(0))),
             ("vulkan:1", DeviceChoice::Vulkan(Some(1))),
             ("vulkan:cpu", DeviceChoice::Vulkan(None)),
+            ("wgpu", DeviceChoice::Wgpu(Some(0))),
+            ("wgpu:2", DeviceChoice::Wgpu(Some(2))),
+            ("wgpu:cpu", DeviceChoice::Wgpu(None)),
         ] {
             assert_eq!(text.parse::<DeviceChoice>(), Ok(choice), "{text}");
         }
         assert_eq!(DeviceChoice::Cuda(3).to_string(), "cuda:3");
         assert_eq!(DeviceChoice::Vulkan(None).to_string(), "vulkan:cpu");
-        for bad in ["gpu", "cuda:x", "cpu:1", "vulkan:-1", ""] {
+        assert_eq!(DeviceChoice::Wgpu(None).to_string(), "wgpu:cpu");
+        assert_eq!(DeviceChoice::Wgpu(Some(2)).to_string(), "wgpu:2");
+        for bad in ["gpu", "cuda:x", "cpu:1", "vulkan:-1", "wgpu:gpu", ""] {
             let err = bad.parse::<DeviceChoice>().unwrap_err();
             assert!(err.contains(bad) || bad.is_empty(), "{err}");
         }
@@ -201,6 +239,11 @@ mod tests {
         {
             let err = DeviceChoice::Vulkan(None).device().unwrap_err();
             assert!(err.contains("--features vulkan"), "{err}");
+        }
+        #[cfg(not(feature = "wgpu"))]
+        {
+            let err = DeviceChoice::Wgpu(None).device().unwrap_err();
+            assert!(err.contains("--features wgpu"), "{err}");
         }
     }
 }

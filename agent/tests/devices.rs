@@ -1,15 +1,21 @@
 //! The same training on another backend (`--device`): built only with one of the features
-//! `ndarray`, `vulkan`, `cuda`. The device is `QTBENCH_TEST_DEVICE` (e.g. `vulkan:cpu` on
+//! `ndarray`, `vulkan`, `wgpu`, `cuda`. The device is `QTBENCH_TEST_DEVICE` (e.g. `wgpu:cpu` on
 //! Mesa's lavapipe), else the first one compiled in.
-#![cfg(any(feature = "ndarray", feature = "vulkan", feature = "cuda"))]
+#![cfg(any(
+    feature = "ndarray",
+    feature = "vulkan",
+    feature = "wgpu",
+    feature = "cuda"
+))]
 
 mod common;
 
 use common::act_of as actions;
 
 use burn::tensor::Device;
-use qtbench_agent::{checkpoint, DeviceChoice};
+use qtbench_agent::{checkpoint, evaluate, DeviceChoice, EvalConfig, Selection, StateNormalizer};
 use qtbench_agent::{Method, QtConfig, QtTrainer, SamplerConfig, WindowBatch, WindowSampler};
+use qtbench_datasets::ReferenceScores;
 
 fn other_device() -> (DeviceChoice, Device) {
     let name = std::env::var("QTBENCH_TEST_DEVICE").unwrap_or_else(|_| {
@@ -17,6 +23,8 @@ fn other_device() -> (DeviceChoice, Device) {
             "ndarray".into()
         } else if cfg!(feature = "vulkan") {
             "vulkan:cpu".into()
+        } else if cfg!(feature = "wgpu") {
+            "wgpu:cpu".into()
         } else {
             "cuda".into()
         }
@@ -39,13 +47,9 @@ fn batches(n: usize) -> Vec<WindowBatch> {
     (0..n).map(|_| sampler.sample(16)).collect()
 }
 
-/// Losses and actions agree with the CPU backend's within float tolerance (no dropout: the
-/// masks are drawn differently off the host), and a CPU checkpoint loads on the device.
-#[test]
-fn qt_trains_on_the_other_device_as_on_the_cpu_and_loads_its_checkpoints() {
-    let (choice, device) = other_device();
-    let cpu = Device::flex();
-    let config = QtConfig::cpu_small(Method::Qt)
+/// A small QT without dropout (the masks are drawn differently off the host).
+fn small_config() -> QtConfig {
+    QtConfig::cpu_small(Method::Qt)
         .with_hidden(32)
         .with_critic_hidden(32)
         .with_context(4)
@@ -55,7 +59,16 @@ fn qt_trains_on_the_other_device_as_on_the_cpu_and_loads_its_checkpoints() {
         .with_steps(8)
         .with_ema_start(2)
         .with_seed(3)
-        .normalized();
+        .normalized()
+}
+
+/// Losses and actions agree with the CPU backend's within float tolerance, and a CPU
+/// checkpoint loads on the device.
+#[test]
+fn qt_trains_on_the_other_device_as_on_the_cpu_and_loads_its_checkpoints() {
+    let (choice, device) = other_device();
+    let cpu = Device::flex();
+    let config = small_config();
     let data = batches(8);
     let mut on_cpu = QtTrainer::new(config.clone(), 3, 2, &cpu);
     let dir = tempfile::tempdir().unwrap();
@@ -102,4 +115,86 @@ fn qt_trains_on_the_other_device_as_on_the_cpu_and_loads_its_checkpoints() {
         "{choice}: reloaded on the cpu, {}",
         worst(&back, &b)
     );
+}
+
+/// Off the host, dropout masks come from the device's own generator, seeded per mask from the
+/// run's stream: one seed trains to the same losses twice, another seed to other losses.
+#[test]
+fn dropout_on_the_other_device_repeats_for_a_seed() {
+    let (choice, device) = other_device();
+    let data = batches(4);
+    let run = |seed: u64| {
+        let config = small_config().with_dropout(0.1).with_seed(seed);
+        let mut trainer = QtTrainer::new(config, 3, 2, &device);
+        data.iter()
+            .map(|batch| {
+                let m = trainer.train_step(batch);
+                [m.bc_loss, m.critic_loss]
+            })
+            .collect::<Vec<_>>()
+    };
+    let first = run(5);
+    assert_eq!(first, run(5), "{choice}: seed 5 trained differently twice");
+    assert_ne!(first, run(6), "{choice}: seeds 5 and 6 trained alike");
+}
+
+/// Evaluation's candidates run on the device: the same untrained networks, on the CPU and
+/// on the device, steer the same umaze episodes over their first steps (float tolerance;
+/// later the physics amplifies last-digit differences, as it would between two CPUs).
+#[test]
+fn evaluation_on_the_other_device_follows_the_cpu_episodes() {
+    let (choice, device) = other_device();
+    let cpu = Device::flex();
+    let (s, a) = (4, 2);
+    let on_cpu = QtTrainer::new(small_config(), s, a, &cpu);
+    let dir = tempfile::tempdir().unwrap();
+    checkpoint::save(&on_cpu, &0u8, &dir.path().join("start")).unwrap();
+    let (on_device, _): (QtTrainer, u8) =
+        checkpoint::load(&small_config(), s, a, &device, &dir.path().join("start")).unwrap();
+    let normalizer = StateNormalizer {
+        mean: vec![0.0; s],
+        std: vec![1.0; s],
+    };
+    let reference = ReferenceScores {
+        random: 0.0,
+        expert: 100.0,
+        episodes: 1,
+        seed: 0,
+    };
+    let config = EvalConfig {
+        env_id: "maze2d-umaze-v1".into(),
+        episodes: 2,
+        seed: 7,
+        context: 4,
+        max_timestep: 100,
+        rtg_targets: vec![2.0, 1.0, 0.5],
+        rtg_scale: 10.0,
+        selection: Selection::Argmax,
+        delayed_reward: false,
+    };
+    let observed = |trainer: &QtTrainer, device: &Device| {
+        let (policy, critic) = trainer.inference_models();
+        let mut seen: Vec<Vec<Vec<f32>>> = Vec::new();
+        evaluate(
+            &policy,
+            critic.as_ref(),
+            &normalizer,
+            &reference,
+            &config,
+            device,
+            |_, observations| seen.push(observations.to_vec()),
+        )
+        .unwrap();
+        seen
+    };
+    let (here, there) = (observed(&on_cpu, &cpu), observed(&on_device, &device));
+    assert_eq!(here.len(), there.len(), "{choice}: episode lengths differ");
+    for (t, (x, y)) in here.iter().zip(&there).take(20).enumerate() {
+        for (u, v) in x.iter().flatten().zip(y.iter().flatten()) {
+            assert!(
+                (u - v).abs() < 1e-3,
+                "{choice}, step {t}: {x:?} on cpu, {y:?}"
+            );
+        }
+    }
 }

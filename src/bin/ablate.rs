@@ -66,8 +66,8 @@ struct Args {
     /// `<table>/<row>/<column>/s<seed>/…`.
     #[arg(long, value_name = "FILE.rrd")]
     record: Option<PathBuf>,
-    /// Where every run computes (`train --device`): cpu, ndarray, cuda[:N], vulkan[:N] or
-    /// vulkan:cpu; all but cpu need qtbench built with the cargo feature of that name.
+    /// Where every run computes (`train --device`): cpu, ndarray, cuda[:N], vulkan[:N],
+    /// vulkan:cpu, wgpu[:N] or wgpu:cpu; all but cpu need qtbench built with the cargo feature of that name.
     #[arg(long, default_value = "cpu")]
     device: DeviceChoice,
     #[arg(long, default_value = "results")]

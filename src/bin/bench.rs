@@ -30,8 +30,8 @@ struct Args {
     /// Where setup.sh put the QT and CORL checkouts.
     #[arg(long, global = true, default_value = "~/.cache/qtbench-anchors")]
     anchor_root: String,
-    /// Where `train` and `eval` compute: cpu (burn-flex), ndarray, cuda[:N], vulkan[:N] or
-    /// vulkan:cpu; all but cpu need qtbench built with the cargo feature of that name.
+    /// Where `train` and `eval` compute: cpu (burn-flex), ndarray, cuda[:N], vulkan[:N],
+    /// vulkan:cpu, wgpu[:N] or wgpu:cpu; all but cpu need qtbench built with the cargo feature of that name.
     #[arg(long, global = true, default_value = "cpu")]
     device: DeviceChoice,
     #[command(subcommand)]

@@ -88,8 +88,9 @@ struct Args {
     #[arg(long)]
     dataset: PathBuf,
     /// Where to compute: cpu (burn-flex), ndarray (the deprecated burn-ndarray, for
-    /// comparison), cuda[:N], vulkan[:N] or vulkan:cpu (a software Vulkan such as Mesa's
-    /// lavapipe). All but cpu need qtbench built with the cargo feature of that name. Off the
+    /// comparison), cuda[:N], vulkan[:N], vulkan:cpu (a software Vulkan such as Mesa's
+    /// lavapipe), wgpu[:N] or wgpu:cpu (WGSL shaders on whichever graphics API wgpu finds).
+    /// All but cpu need qtbench built with the cargo feature of that name. Off the
     /// host, the policy learns on one batch (no micro-batches) and dropout masks are drawn on
     /// the device; results are reproducible per device and seed.
     #[arg(long, default_value = "cpu")]
