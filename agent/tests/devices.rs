@@ -118,10 +118,25 @@ fn qt_trains_on_the_other_device_as_on_the_cpu_and_loads_its_checkpoints() {
 }
 
 /// Off the host, dropout masks come from the device's own generator, seeded per mask from the
-/// run's stream: one seed trains to the same losses twice, another seed to other losses.
+/// run's stream: a mask there drops the expected fraction and repeats for a seed, and one seed
+/// trains to the same losses twice, another seed to other losses.
 #[test]
 fn dropout_on_the_other_device_repeats_for_a_seed() {
     let (choice, device) = other_device();
+    let mask = |seed: u64| {
+        qtbench_agent::dropout::DropoutRng::seed_from_u64(seed)
+            .device_mask::<2>(burn::tensor::Shape::new([200, 500]), 0.1, &device)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap()
+    };
+    let (a, b, c) = (mask(3), mask(3), mask(4));
+    assert_eq!(a, b, "{choice}: one seed, two masks");
+    assert_ne!(a, c, "{choice}: two seeds, one mask");
+    let kept = a.iter().filter(|&&m| m > 0.0).count() as f64 / a.len() as f64;
+    assert!((kept - 0.9).abs() < 0.003, "{choice}: kept fraction {kept}");
+    assert!(a.iter().all(|&m| m == 0.0 || (m - 1.0 / 0.9).abs() < 1e-6));
+
     let data = batches(4);
     let run = |seed: u64| {
         let config = small_config().with_dropout(0.1).with_seed(seed);
