@@ -15,7 +15,6 @@ use common::act_of as actions;
 use burn::tensor::Device;
 use qtbench_agent::{checkpoint, evaluate, DeviceChoice, EvalConfig, Selection, StateNormalizer};
 use qtbench_agent::{Method, QtConfig, QtTrainer, SamplerConfig, WindowBatch, WindowSampler};
-use qtbench_datasets::ReferenceScores;
 
 fn other_device() -> (DeviceChoice, Device) {
     let name = std::env::var("QTBENCH_TEST_DEVICE").unwrap_or_else(|_| {
@@ -170,12 +169,7 @@ fn evaluation_on_the_other_device_follows_the_cpu_episodes() {
         mean: vec![0.0; s],
         std: vec![1.0; s],
     };
-    let reference = ReferenceScores {
-        random: 0.0,
-        expert: 100.0,
-        episodes: 1,
-        seed: 0,
-    };
+    let reference = common::identity_reference();
     let config = EvalConfig {
         env_id: "maze2d-umaze-v1".into(),
         episodes: 2,

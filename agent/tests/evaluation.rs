@@ -1,6 +1,8 @@
 //! Evaluation: episodes run side by side must each behave as if run alone, also when some end
 //! early and leave the batch.
 
+mod common;
+
 use burn::tensor::Device;
 use qtbench_agent::critic::CriticConfig;
 use qtbench_agent::ctp::CtpConfig;
@@ -47,12 +49,7 @@ fn batched_episodes_match_episodes_run_alone() {
         // A small std magnifies the reset noise, so the untrained policy acts differently per episode.
         std: vec![0.002; s],
     };
-    let reference = ReferenceScores {
-        random: 0.0,
-        expert: 100.0,
-        episodes: 1,
-        seed: 0,
-    };
+    let reference = common::identity_reference();
     let config = |episodes: usize, seed: u64| EvalConfig {
         env_id: "hopper-like-v0".into(),
         episodes,
@@ -110,12 +107,7 @@ fn umaze_setup(
         mean: vec![2.0, 2.0, 0.0, 0.0],
         std: vec![1.0, 1.0, 1.0, 1.0],
     };
-    let reference = ReferenceScores {
-        random: 0.0,
-        expert: 100.0,
-        episodes: 1,
-        seed: 0,
-    };
+    let reference = common::identity_reference();
     let config = EvalConfig {
         env_id: "maze2d-umaze-dense-v1".into(),
         episodes: 2,

@@ -46,6 +46,17 @@ pub fn act_of(
         .unwrap()
 }
 
+/// Reference scores (random 0, expert 100) under which an episode's normalised score is its
+/// raw return, for evaluation tests that score untrained networks.
+pub fn identity_reference() -> qtbench_datasets::ReferenceScores {
+    qtbench_datasets::ReferenceScores {
+        random: 0.0,
+        expert: 100.0,
+        episodes: 1,
+        seed: 0,
+    }
+}
+
 /// 40 trajectories of 12 steps in a 3-D state space; the behaviour action is a fixed linear
 /// function of the state, the reward favours large first state components.
 pub fn synthetic() -> (qtbench_datasets::Transitions, Vec<std::ops::Range<usize>>) {
