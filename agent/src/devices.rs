@@ -180,7 +180,7 @@ fn probe(device: Device, choice: &DeviceChoice, needs: &str) -> Result<Device, S
         t.sum().into_scalar::<f32>()
     }));
     match opened {
-        Ok(sum) if sum == 3.0 => Ok(device),
+        Ok(3.0) => Ok(device),
         Ok(sum) => Err(format!("device `{choice}` computed 1 + 2 = {sum}")),
         Err(panic) => {
             let why = panic
