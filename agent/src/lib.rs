@@ -36,5 +36,5 @@ pub use diagnostics::{CriticProbe, CriticReport};
 pub use eval::{evaluate, evaluate_actor, EvalConfig, EvalResult};
 pub use qt::{Method, QtConfig, QtTrainer, Selection, StepMetrics};
 pub use sampler::{SamplerConfig, StateNormalizer, WindowBatch, WindowSampler};
-pub use threads::on_tensor_threads;
+pub use threads::{on_tensor_threads, outside_tensor_threads};
 pub use transitions::{TransitionBatch, TransitionSampler};

@@ -23,6 +23,21 @@ pub fn on_tensor_threads<R: Send>(work: impl FnOnce() -> R + Send) -> R {
     }
 }
 
+/// Runs `work` on the calling thread, outside any pool of its own, with the calling thread and
+/// rayon's global pool treating subnormals as [`on_tensor_threads`]' pool does: the baseline
+/// that differs from it in the thread placement alone (`bench train --outside-pool`).
+pub fn outside_tensor_threads<R>(work: impl FnOnce() -> R) -> R {
+    on_tensor_thread_start();
+    // Threads inherit their creator's floating-point environment, so the global pool built
+    // here would flush anyway; the start handler says so instead of relying on it. Building it
+    // fails only when it already exists (something ran on it first): its threads then keep the
+    // settings they started with.
+    let _ = rayon::ThreadPoolBuilder::new()
+        .start_handler(|_| on_tensor_thread_start())
+        .build_global();
+    work()
+}
+
 /// Two single-thread pools for two independent pieces of tensor work, one per core, each with
 /// every kernel inline. burn-flex splits a large GEMM over the calling pool; on the 2-vCPU
 /// machines this suite was built on, one [7936, 256] × [256, 256] GEMM split over two threads

@@ -2,23 +2,13 @@
 //! tensor threads started with `QTBENCH_KEEP_DENORMALS=1`, keep IEEE behaviour. One test in
 //! this binary, so setting the variable races with nothing.
 
-use burn::tensor::{Device, Tensor, TensorData};
+mod common;
+
+use burn::tensor::Device;
+use common::subnormal_product;
 use qtbench_agent::denormals::{this_thread_flushes_denormals, KEEP_DENORMALS_VAR};
 use qtbench_agent::on_tensor_threads;
 use qtbench_agent::threads::SidePools;
-
-/// The entries of a [64, 64] × [64, 64] product (large enough for the GEMM kernels), each the
-/// sum of 64 products f32::MIN_POSITIVE × 1/128: MIN_POSITIVE / 2, subnormal, under IEEE; zero
-/// when flushed.
-fn subnormal_product(device: &Device) -> Vec<f32> {
-    let n = 64;
-    let tiny = Tensor::<2>::from_data(
-        TensorData::new(vec![f32::MIN_POSITIVE; n * n], [n, n]),
-        device,
-    );
-    let small = Tensor::<2>::from_data(TensorData::new(vec![1.0 / 128.0; n * n], [n, n]), device);
-    tiny.matmul(small).into_data().try_to_vec::<f32>().unwrap()
-}
 
 #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 #[test]

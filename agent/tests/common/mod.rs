@@ -86,3 +86,17 @@ pub fn synthetic() -> (qtbench_datasets::Transitions, Vec<std::ops::Range<usize>
     }
     (data, ranges)
 }
+
+/// The entries of a [64, 64] × [64, 64] product (large enough for the GEMM kernels), each the
+/// sum of 64 products f32::MIN_POSITIVE × 1/128: MIN_POSITIVE / 2, subnormal, under IEEE; zero
+/// when flushed.
+pub fn subnormal_product(device: &burn::tensor::Device) -> Vec<f32> {
+    use burn::tensor::TensorData;
+    let n = 64;
+    let tiny = Tensor::<2>::from_data(
+        TensorData::new(vec![f32::MIN_POSITIVE; n * n], [n, n]),
+        device,
+    );
+    let small = Tensor::<2>::from_data(TensorData::new(vec![1.0 / 128.0; n * n], [n, n]), device);
+    tiny.matmul(small).into_data().try_to_vec::<f32>().unwrap()
+}
