@@ -4,13 +4,15 @@ The shapes are those of `bench train`'s `cql` row: batch 256, 3x256 actor and cr
 orthogonal initialisation, state 17 and action 6 (walker2d-like), 10 sampled actions per state,
 importance sampling, no Lagrange multiplier, automatic entropy tuning.
 
-    python cql_step.py --corl CORL_CLONE --threads 1 [--steps 20]
+    python cql_step.py --corl CORL_CLONE --threads 1 [--steps 20] [--device cuda:0]
 
 CORL's module imports d4rl, gym, pyrallis and wandb at the top; none is used by the training
 step, so empty stand-ins are installed before the import.
 It also times PyTorch's own GEMM on the critics' dominant shape, [7936, 256] x [256, 256] (the
 31 actions per state of batch 256 through a hidden layer), best of 5, the same measurement as
 `bench`'s "GEMM peak" for burn, so the two kernels are compared in the same run.
+On a GPU the networks and batches live on the device and the clock waits for its queue
+(torch.cuda.synchronize) at both ends of each timing.
 Prints one JSON line: {"anchor": "corl-cql", "threads": ..., "ms_per_step": ..., "gemm_gflops": ...}.
 """
 import argparse
@@ -23,6 +25,7 @@ parser = argparse.ArgumentParser()
 parser.add_argument("--corl", required=True, help="a checkout of tinkoff-ai/CORL")
 parser.add_argument("--threads", type=int, default=1)
 parser.add_argument("--steps", type=int, default=20)
+parser.add_argument("--device", default="cpu", help="cpu, or cuda[:N]")
 args = parser.parse_args()
 for name in ("d4rl", "gym", "pyrallis", "wandb"):
     sys.modules[name] = types.ModuleType(name)
@@ -38,9 +41,10 @@ torch.manual_seed(0)
 import cql  # noqa: E402
 
 state_dim, action_dim, batch = 17, 6, 256
-q1 = cql.FullyConnectedQFunction(state_dim, action_dim, True, 3)
-q2 = cql.FullyConnectedQFunction(state_dim, action_dim, True, 3)
-actor = cql.TanhGaussianPolicy(state_dim, action_dim, 1.0, orthogonal_init=True)
+device = torch.device(args.device)
+q1 = cql.FullyConnectedQFunction(state_dim, action_dim, True, 3).to(device)
+q2 = cql.FullyConnectedQFunction(state_dim, action_dim, True, 3).to(device)
+actor = cql.TanhGaussianPolicy(state_dim, action_dim, 1.0, orthogonal_init=True).to(device)
 learner = cql.ContinuousCQL(
     critic_1=q1, critic_1_optimizer=torch.optim.Adam(q1.parameters(), 3e-4),
     critic_2=q2, critic_2_optimizer=torch.optim.Adam(q2.parameters(), 3e-4),
@@ -50,31 +54,44 @@ learner = cql.ContinuousCQL(
     soft_target_update_rate=5e-3, bc_steps=0, target_update_period=1, cql_n_actions=10,
     cql_importance_sample=True, cql_lagrange=False, cql_target_action_gap=-1.0, cql_temp=1.0,
     cql_alpha=10.0, cql_max_target_backup=False, cql_clip_diff_min=-np.inf,
-    cql_clip_diff_max=np.inf, device="cpu")
+    cql_clip_diff_max=np.inf, device=str(device))
 
 
 def transitions():
     """(s, a, r, s', done) as CORL's replay buffer returns them."""
-    return [torch.randn(batch, state_dim), torch.rand(batch, action_dim) * 2 - 1,
-            torch.rand(batch, 1), torch.randn(batch, state_dim), torch.zeros(batch, 1)]
+    tensors = [torch.randn(batch, state_dim), torch.rand(batch, action_dim) * 2 - 1,
+               torch.rand(batch, 1), torch.randn(batch, state_dim), torch.zeros(batch, 1)]
+    return [t.to(device) for t in tensors]
+
+
+def wait():
+    """Waits for the GPU's queue, so the clock measures the work and not its launch."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
 
 
 for _ in range(3):
     learner.train(transitions())
 batches = [transitions() for _ in range(args.steps)]
+wait()
 start = time.perf_counter()
 for b in batches:
     learner.train(b)
+wait()
 ms = (time.perf_counter() - start) * 1e3 / args.steps
 
 m, k, n = 31 * batch, 256, 256
-x, w = torch.ones(m, k), torch.ones(k, n)
+x, w = torch.ones(m, k, device=device), torch.ones(k, n, device=device)
 best = float("inf")
 with torch.no_grad():
     for _ in range(5):
+        wait()
         start = time.perf_counter()
         for _ in range(10):
             x @ w
+        wait()
         best = min(best, (time.perf_counter() - start) / 10)
-print(json.dumps({"anchor": "corl-cql", "torch": torch.__version__, "threads": args.threads,
+name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
+print(json.dumps({"anchor": "corl-cql", "torch": torch.__version__, "device": name,
+                  "threads": args.threads,
                   "ms_per_step": ms, "gemm_gflops": 2 * m * k * n / best / 1e9}))

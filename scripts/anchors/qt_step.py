@@ -1,12 +1,15 @@
 """Anchor: milliseconds per `Trainer.train_step` of the official QT code (charleshsc/QT, PyTorch).
 
-The shapes are those of `bench train`'s configs: a = d128, 3 blocks, K 20; b = d64, 2 blocks, K 10;
-batch 64, 1 head, critic width d, dropout 0.1, maze2d's state 4 and action 2, EMA updated every
-step. The official step also trains its next-state head (qtbench's is off by default).
+The shapes are those of `bench train`'s configs: a = d128, 3 blocks, K 20; b = d64, 2 blocks, K 10
+(batch 64, 1 head); paper = d256, 4 blocks, 4 heads, K 20, batch 256. All: critic width d,
+dropout 0.1, maze2d's state 4 and action 2, EMA updated every step. The official step also
+trains its next-state head (qtbench's is off by default).
 
-    python qt_step.py --qt QT_CLONE --config a --threads 1 [--steps 10]
+    python qt_step.py --qt QT_CLONE --config a --threads 1 [--steps 10] [--device cuda:0]
 
-Prints one JSON line: {"anchor": "official-qt", "config": ..., "threads": ..., "ms_per_step": ...}.
+On a GPU the models and batches live on the device and the clock waits for its queue
+(torch.cuda.synchronize) at both ends.
+Prints one JSON line: {"anchor": "official-qt", "config": ..., "device": ..., "ms_per_step": ...}.
 """
 import argparse
 import json
@@ -15,11 +18,15 @@ import time
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--qt", required=True, help="a checkout of charleshsc/QT")
-parser.add_argument("--config", choices=["a", "b"], default="a")
+parser.add_argument("--config", choices=["a", "b", "paper"], default="a")
 parser.add_argument("--threads", type=int, default=1)
 parser.add_argument("--steps", type=int, default=10)
+parser.add_argument("--device", default="cpu", help="cpu, or cuda[:N]")
 args = parser.parse_args()
 sys.path.insert(0, args.qt)
+# transformers 4.27 (the official code's) refuses to import beside a tokenizers newer than 0.13,
+# as on machines whose image has today's; the step uses no tokenizer, so it is hidden.
+sys.modules.setdefault("tokenizers", None)
 
 import torch  # noqa: E402
 
@@ -28,24 +35,34 @@ torch.manual_seed(0)
 from decision_transformer.models.ql_DT import Critic, DecisionTransformer  # noqa: E402
 from decision_transformer.training.ql_trainer import Trainer  # noqa: E402
 
-hidden, blocks, context = {"a": (128, 3, 20), "b": (64, 2, 10)}[args.config]
-state_dim, action_dim, batch, horizon = 4, 2, 64, 1000
+hidden, blocks, heads, context, batch = {
+    "a": (128, 3, 1, 20, 64), "b": (64, 2, 1, 10, 64), "paper": (256, 4, 4, 20, 256)}[args.config]
+state_dim, action_dim, horizon = 4, 2, 1000
+device = torch.device(args.device)
 
 policy = DecisionTransformer(
     state_dim=state_dim, act_dim=action_dim, max_length=context, max_ep_len=horizon,
-    hidden_size=hidden, n_layer=blocks, n_head=1, n_inner=4 * hidden, activation_function="relu",
+    hidden_size=hidden, n_layer=blocks, n_head=heads, n_inner=4 * hidden,
+    activation_function="relu",
     n_positions=1024, resid_pdrop=0.1, attn_pdrop=0.1, scale=10.0, sar=False, rtg_no_q=False,
-    infer_no_q=False)
-critic = Critic(state_dim, action_dim, hidden_dim=hidden)
+    infer_no_q=False).to(device)
+critic = Critic(state_dim, action_dim, hidden_dim=hidden).to(device)
 
 
 def windows(size):
     """A batch in the official trainer's layout: s, a, r, next a, done, rtg (K + 1), t, mask."""
     actions = torch.rand(size, context, action_dim) * 2 - 1
-    return (torch.randn(size, context, state_dim), actions, torch.randn(size, context, 1),
-            actions.clone(), torch.zeros(size, context, 1, dtype=torch.long),
-            torch.randn(size, context + 1, 1), torch.randint(0, horizon, (size, context)),
-            torch.ones(size, context))
+    tensors = (torch.randn(size, context, state_dim), actions, torch.randn(size, context, 1),
+               actions.clone(), torch.zeros(size, context, 1, dtype=torch.long),
+               torch.randn(size, context + 1, 1), torch.randint(0, horizon, (size, context)),
+               torch.ones(size, context))
+    return tuple(t.to(device) for t in tensors)
+
+
+def wait():
+    """Waits for the GPU's queue, so the clock measures the work and not its launch."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
 
 
 trainer = Trainer(
@@ -56,9 +73,12 @@ trainer = Trainer(
 log = {k: [] for k in ["bc_loss", "ql_loss", "actor_loss", "critic_loss", "target_q_mean"]}
 for _ in range(2):
     trainer.train_step(None, log)
+wait()
 start = time.perf_counter()
 for _ in range(args.steps):
     trainer.train_step(None, log)
+wait()
 ms = (time.perf_counter() - start) * 1e3 / args.steps
+name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
 print(json.dumps({"anchor": "official-qt", "torch": torch.__version__, "config": args.config,
-                  "threads": args.threads, "ms_per_step": ms}))
+                  "device": name, "threads": args.threads, "ms_per_step": ms}))

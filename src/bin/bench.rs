@@ -30,6 +30,15 @@ struct Args {
     /// Where setup.sh put the QT and CORL checkouts.
     #[arg(long, global = true, default_value = "~/.cache/qtbench-anchors")]
     anchor_root: String,
+    /// The anchor harnesses (default: this checkout's scripts/anchors, as built); for a
+    /// binary run away from its checkout, e.g. on a GPU machine.
+    #[arg(long, global = true, value_name = "DIR")]
+    anchor_scripts: Option<PathBuf>,
+    /// Where PyTorch runs the training anchors (default: bench's device for cpu and cuda[:N]);
+    /// needed for a Vulkan or WebGPU adapter, which PyTorch cannot drive: e.g. cuda:0 for the
+    /// same GPU through CUDA.
+    #[arg(long, global = true, value_name = "TORCH_DEVICE")]
+    anchor_device: Option<String>,
     /// Where `train` and `eval` compute: cpu (burn-flex), ndarray, cuda[:N], vulkan[:N],
     /// vulkan:cpu, wgpu[:N] or wgpu:cpu; all but cpu need qtbench built with the cargo feature of that name.
     #[arg(long, global = true, default_value = "cpu")]
@@ -50,10 +59,20 @@ struct Anchors {
     python: PathBuf,
     scripts: PathBuf,
     root: PathBuf,
+    /// Where `bench` measures: the training anchors run on PyTorch's counterpart...
+    device: DeviceChoice,
+    /// ...or here, when named.
+    torch_device: Option<String>,
 }
 
 impl Anchors {
-    fn new(python: Option<PathBuf>, root: &str) -> Result<Option<Self>> {
+    fn new(
+        python: Option<PathBuf>,
+        root: &str,
+        scripts: Option<PathBuf>,
+        device: DeviceChoice,
+        torch_device: Option<String>,
+    ) -> Result<Option<Self>> {
         let Some(python) = python else {
             return Ok(None);
         };
@@ -61,16 +80,19 @@ impl Anchors {
             Some(rest) => PathBuf::from(std::env::var("HOME")?).join(rest),
             None => PathBuf::from(root),
         };
-        let scripts = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/anchors");
+        let scripts = scripts
+            .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/anchors"));
         anyhow::ensure!(
             scripts.join("qt_step.py").exists(),
-            "no anchor harnesses in {}",
+            "no anchor harnesses in {} (--anchor-scripts names another folder)",
             scripts.display()
         );
         Ok(Some(Self {
             python,
             scripts,
             root,
+            device,
+            torch_device,
         }))
     }
 
@@ -101,12 +123,20 @@ impl Anchors {
     /// PyTorch's GEMM rate (GFLOP/s) on the critics' dominant shape, measured in that run.
     fn train_step(&self, config: &str, threads: usize) -> Result<(f64, Option<f64>)> {
         let t = threads.to_string();
+        let device = self.train_device()?;
         if config == "cql" {
             let corl = self.root.join("CORL").display().to_string();
             let script = "cql_step.py";
             let value = self.run_json(
                 script,
-                &["--corl".into(), corl, "--threads".into(), t],
+                &[
+                    "--corl".into(),
+                    corl,
+                    "--threads".into(),
+                    t,
+                    "--device".into(),
+                    device.clone(),
+                ],
                 threads,
             )?;
             Ok((
@@ -124,11 +154,21 @@ impl Anchors {
                     config.into(),
                     "--threads".into(),
                     t,
+                    "--device".into(),
+                    device.clone(),
                 ],
                 threads,
                 "ms_per_step",
             )
             .map(|ms| (ms, None))
+        }
+    }
+
+    /// Where PyTorch runs the training anchors.
+    fn train_device(&self) -> Result<String> {
+        match &self.torch_device {
+            Some(named) => Ok(named.clone()),
+            None => torch_device(self.device),
         }
     }
 
@@ -145,6 +185,18 @@ impl Anchors {
             1,
             "steps_per_s",
         )
+    }
+}
+
+/// The PyTorch device beside `device`, so that a same-run ratio compares like with like.
+fn torch_device(device: DeviceChoice) -> Result<String> {
+    match device {
+        DeviceChoice::Cpu | DeviceChoice::NdArray => Ok("cpu".into()),
+        DeviceChoice::Cuda(index) => Ok(format!("cuda:{index}")),
+        other => anyhow::bail!(
+            "PyTorch has no backend for `{other}`: name where its anchors run with \
+             --anchor-device (e.g. cuda:0, the same GPU through CUDA)"
+        ),
     }
 }
 
@@ -177,7 +229,8 @@ enum What {
         /// Thread counts to measure (each in a child process with RAYON_NUM_THREADS set).
         #[arg(long, value_delimiter = ',', default_value = "1,2")]
         threads: Vec<usize>,
-        /// Configs to measure: a, b (QT), cql.
+        /// Configs to measure: a, b (QT benchmark configs), paper (the paper preset: d 256,
+        /// 4 layers, 4 heads, K 20, batch 256; seconds per step on a CPU), cql.
         #[arg(long, value_delimiter = ',', default_value = "a,b,cql")]
         configs: Vec<String>,
         /// Leave glibc's allocator thresholds at their defaults (the baseline of
@@ -214,7 +267,13 @@ enum What {
 fn main() -> Result<()> {
     let args = Args::parse();
     let open = |choice: DeviceChoice| choice.device().map_err(|e| anyhow::anyhow!(e));
-    let anchors = Anchors::new(args.anchors, &args.anchor_root)?;
+    let anchors = Anchors::new(
+        args.anchors,
+        &args.anchor_root,
+        args.anchor_scripts,
+        args.device,
+        args.anchor_device,
+    )?;
     match args.what {
         What::Envs {
             steps,
@@ -259,7 +318,7 @@ fn main() -> Result<()> {
             }
             let device = open(args.device)?;
             if outside_pool {
-                train_one(&config, steps, &device)
+                qtbench_agent::outside_tensor_threads(|| train_one(&config, steps, &device))
             } else {
                 qtbench_agent::on_tensor_threads(|| train_one(&config, steps, &device))
             }
@@ -673,8 +732,9 @@ fn bench_train(
                             })
                             .unwrap_or_default();
                         format!(
-                            "round {round}: {:.2}x {what} in PyTorch ({theirs:.0} ms/step, same run{kernels})",
-                            theirs / ms
+                            "round {round}: {:.2}x {what} in PyTorch on {} ({theirs:.1} ms/step, same run{kernels})",
+                            theirs / ms,
+                            anchors.train_device()?
                         )
                     }
                     None => String::new(),
@@ -766,4 +826,21 @@ fn bench_eval(episodes: usize, device: &burn::tensor::Device) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn anchors_default_to_pytorch_on_the_same_device_and_ask_where_it_has_none() {
+        assert_eq!(torch_device(DeviceChoice::Cpu).unwrap(), "cpu");
+        assert_eq!(torch_device(DeviceChoice::NdArray).unwrap(), "cpu");
+        assert_eq!(torch_device(DeviceChoice::Cuda(1)).unwrap(), "cuda:1");
+        for adapter in [DeviceChoice::Vulkan(Some(0)), DeviceChoice::Wgpu(None)] {
+            let err = torch_device(adapter).unwrap_err().to_string();
+            assert!(err.contains(&adapter.to_string()), "{err}");
+            assert!(err.contains("--anchor-device"), "{err}");
+        }
+    }
 }

@@ -1,0 +1,102 @@
+//! `bench train --anchors`: what the anchor harness is asked to run, through a stand-in Python
+//! that records its arguments, so no PyTorch is needed.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+/// A `python` that appends its arguments to `calls.txt` and prints an anchor's JSON line.
+fn fake_python(dir: &Path) -> std::path::PathBuf {
+    let python = dir.join("python");
+    let calls = dir.join("calls.txt");
+    std::fs::write(
+        &python,
+        format!(
+            "#!/bin/sh\necho \"$@\" >> '{}'\necho '{{\"ms_per_step\": 12.5}}'\n",
+            calls.display()
+        ),
+    )
+    .unwrap();
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&python, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    python
+}
+
+/// `bench train` on config B for one step, with the anchors of `scripts` run by a stand-in.
+fn bench_b(dir: &Path, scripts: &Path, extra: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_bench"))
+        .arg("--anchors")
+        .arg(fake_python(dir))
+        .arg("--anchor-root")
+        .arg(dir)
+        .arg("--anchor-scripts")
+        .arg(scripts)
+        .args(extra)
+        .args(["train", "--configs", "b", "--threads", "1", "--steps", "1"])
+        .output()
+        .unwrap()
+}
+
+fn harnesses(dir: &Path) -> std::path::PathBuf {
+    let scripts = dir.join("harnesses");
+    std::fs::create_dir_all(&scripts).unwrap();
+    std::fs::write(scripts.join("qt_step.py"), "").unwrap();
+    scripts
+}
+
+#[test]
+fn anchors_run_on_the_device_bench_measures_unless_told_otherwise() {
+    let dir = tempfile::tempdir().unwrap();
+    let scripts = harnesses(dir.path());
+
+    let out = bench_b(dir.path(), &scripts, &[]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let calls = std::fs::read_to_string(dir.path().join("calls.txt")).unwrap();
+    let lines: Vec<&str> = calls.lines().collect();
+    assert_eq!(lines.len(), 2, "one anchor call per round: {calls}");
+    for line in &lines {
+        assert!(line.contains("harnesses/qt_step.py --qt"), "{line}");
+        assert!(
+            line.contains("--config b --threads 1 --device cpu"),
+            "{line}"
+        );
+    }
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        table.contains("official QT in PyTorch on cpu (12.5 ms/step"),
+        "{table}"
+    );
+
+    std::fs::remove_file(dir.path().join("calls.txt")).unwrap();
+    let out = bench_b(dir.path(), &scripts, &["--anchor-device", "cuda:0"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let calls = std::fs::read_to_string(dir.path().join("calls.txt")).unwrap();
+    assert!(
+        calls.lines().all(|l| l.ends_with("--device cuda:0")),
+        "{calls}"
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("in PyTorch on cuda:0"));
+}
+
+#[test]
+fn a_folder_without_the_harnesses_is_refused_before_anything_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let out = bench_b(dir.path(), &empty, &[]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no anchor harnesses in"), "{err}");
+    assert!(err.contains("--anchor-scripts"), "{err}");
+    assert!(!dir.path().join("calls.txt").exists());
+}
