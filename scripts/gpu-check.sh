@@ -27,16 +27,26 @@ mkdir -p "$LOGS"
 exec > >(tee -a "$LOGS/gpu-check.log") 2>&1
 
 left() { echo $((BUDGET - SECONDS)); }
-# Runs "$@" if at least $1 seconds remain, under a timeout of what remains.
+# Runs "${@:3}" if at least $1 seconds remain, under a timeout of what remains or $2 s, if less.
 step() {
-  local need=$1
-  shift
+  local need=$1 cap=$2 limit
+  shift 2
   if [ "$(left)" -lt "$need" ]; then
     echo "skipped (only $(left) s of the budget left): $*"
     return 125
   fi
-  echo "== [$SECONDS s] $*"
-  timeout "$(left)" "$@"
+  limit=$(left)
+  [ "$limit" -le "$cap" ] || limit=$cap
+  echo "== [$SECONDS s, at most $limit s] $*"
+  timeout "$limit" "$@"
+}
+# xz -dc, or Python's lzma where the image has no xz.
+unxz() {
+  if command -v xz >/dev/null; then
+    xz -dc "$1"
+  else
+    "$PYTHON" -c 'import lzma, shutil, sys; shutil.copyfileobj(lzma.open(sys.argv[1]), sys.stdout.buffer)' "$1"
+  fi
 }
 
 echo "== the machine"
@@ -54,16 +64,16 @@ fi
 
 # The official QT code wants transformers 4.27 and a huggingface_hub before 1.0.
 mkdir -p /tmp/qtbench-site /tmp/qtbench-bin
-xz -dc "$KIT/python-site.tar.xz" | tar -x -C /tmp/qtbench-site || exit 1
+unxz "$KIT/python-site.tar.xz" | tar -x -C /tmp/qtbench-site || exit 1
 export PYTHONPATH=/tmp/qtbench-site
 bin=/tmp/qtbench-bin
-xz -dc "$KIT/bin.tar.xz" | tar -x -C "$bin" || exit 1
+unxz "$KIT/bin.tar.xz" | tar -x -C "$bin" || exit 1
 
 passed=""
 for device in $DEVICES; do
   # The tests compile every kernel they use once; autotuning them would only add more.
   if CUBECL_AUTOTUNE_LEVEL=minimal QTBENCH_TEST_DEVICE=$device \
-    step 60 "$bin/devices" --test-threads 1; then
+    step 60 240 "$bin/devices" --test-threads 1; then
     passed=${passed:-$device}
   else
     echo "device tests on $device: failed or not run"
@@ -72,7 +82,7 @@ done
 [ -n "$passed" ] || { echo "no device passed the tests: no benchmark"; exit 1; }
 
 for config in $CONFIGS; do
-  step 60 "$bin/bench" --device "$passed" --anchors "$PYTHON" --anchor-device "$TORCH_DEVICE" \
+  step 60 "$BUDGET" "$bin/bench" --device "$passed" --anchors "$PYTHON" --anchor-device "$TORCH_DEVICE" \
     --anchor-root "$KIT/anchors" --anchor-scripts scripts/anchors \
     train --threads 1 --configs "$config"
 done

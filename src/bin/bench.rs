@@ -59,10 +59,10 @@ struct Anchors {
     python: PathBuf,
     scripts: PathBuf,
     root: PathBuf,
-    /// Where `bench` measures: the training anchors run on PyTorch's counterpart...
+    /// Where `bench` measures: the training anchors run on PyTorch's counterpart of it...
     device: DeviceChoice,
-    /// ...or here, when named.
-    torch_device: Option<String>,
+    /// ...unless `--anchor-device` names another.
+    anchor_device: Option<String>,
 }
 
 impl Anchors {
@@ -71,7 +71,7 @@ impl Anchors {
         root: &str,
         scripts: Option<PathBuf>,
         device: DeviceChoice,
-        torch_device: Option<String>,
+        anchor_device: Option<String>,
     ) -> Result<Option<Self>> {
         let Some(python) = python else {
             return Ok(None);
@@ -92,7 +92,7 @@ impl Anchors {
             scripts,
             root,
             device,
-            torch_device,
+            anchor_device,
         }))
     }
 
@@ -166,7 +166,7 @@ impl Anchors {
 
     /// Where PyTorch runs the training anchors.
     fn train_device(&self) -> Result<String> {
-        match &self.torch_device {
+        match &self.anchor_device {
             Some(named) => Ok(named.clone()),
             None => torch_device(self.device),
         }
