@@ -58,6 +58,8 @@ if ! ldconfig -p | grep -q 'libvulkan.so.1 '; then
   for deb in "$KIT"/debs/*.deb; do dpkg -x "$deb" /; done
   ldconfig
 fi
+# wgpu's Vulkan loader warns without it (as in scripts/test-lavapipe.sh); no display is needed.
+export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
 if [ -z "${VK_DRIVER_FILES:-}" ] && [ -f /usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json ]; then
   export VK_DRIVER_FILES=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
 fi

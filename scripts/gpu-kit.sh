@@ -25,7 +25,7 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/qtbench-target}"
 : "${CORL_SOURCE:?set CORL_SOURCE to a clone or git dir of tinkoff-ai/CORL}"
 
 rm -rf "$KIT.new"
-mkdir -p "$KIT.new/bin" "$KIT.new/anchors/CORL/algorithms/offline" "$KIT.new/debs"
+mkdir -p "$KIT.new/bin" "$KIT.new/debs"
 KIT_NEW=$(realpath "$KIT.new")
 
 echo "== cargo build --release --features $FEATURES --bin bench"
@@ -43,17 +43,8 @@ echo "== compressing the binaries (a few minutes)"
 tar -c -C "$KIT.new/bin" bench devices | xz -T2 --lzma2=preset=9,dict=256MiB > "$KIT.new/bin.tar.xz"
 rm -r "$KIT.new/bin"
 
-# A source given as a bare git dir or as a clone: read its HEAD either way.
-show() { git --git-dir="$1" show "HEAD:$2" 2>/dev/null || git -C "$1" show "HEAD:$2"; }
-tree() { git --git-dir="$1" archive HEAD "$2" 2>/dev/null || git -C "$1" archive HEAD "$2"; }
-
-echo "== official QT (decision_transformer/) and CORL's cql.py"
-tree "$QT_SOURCE" decision_transformer | tar -x -C "$KIT.new/anchors" --one-top-level=QT
-# The same two transformers 4.27 renames as scripts/anchors/setup.sh.
-gpt2="$KIT.new/anchors/QT/decision_transformer/models/trajectory_gpt2.py"
-sed -i 's/ *tokenizer_class=_TOKENIZER_FOR_DOC,//' "$gpt2"
-sed -i 's/config\.n_ctx/config.n_positions/g' "$gpt2"
-show "$CORL_SOURCE" algorithms/offline/cql.py > "$KIT.new/anchors/CORL/algorithms/offline/cql.py"
+echo "== official QT and CORL's cql.py (scripts/anchors/sources.sh)"
+bash scripts/anchors/sources.sh "$KIT.new/anchors"
 
 echo "== transformers 4.27.4 and huggingface_hub 0.13.4, installed as pure Python"
 site=$(mktemp -d)
