@@ -151,7 +151,17 @@ pub struct CqlMetrics {
     pub average_target_q: f64,
     /// The conservative gap E[logsumexp − Q(s, a_data)] of Q1.
     pub cql_qf1_diff: f64,
+    #[serde(default)]
+    pub cql_qf2_diff: f64,
+    /// Mean Q1 at the penalty's uniform random actions.
     pub cql_q1_rand: f64,
+    /// Mean Q1(s, a) at a ~ π(s): what the policy's own actions are worth now.
+    #[serde(default)]
+    pub cql_q1_current_actions: f64,
+    /// Mean Q1(s, a′) at a′ ~ π(s′), evaluated at s as CORL's penalty does.
+    #[serde(default)]
+    pub cql_q1_next_actions: f64,
+    /// The penalty's weight multiplier α′ (0 without the Lagrange version).
     pub alpha_prime: f64,
 }
 
@@ -405,6 +415,9 @@ impl CqlTrainer {
             let part = |i: usize| sampled.clone().narrow(1, i, 1).reshape([b, n]);
             let (random, current, next) = (part(0), part(1), part(2));
             let mse = (data.clone() - td_target.clone()).square().mean();
+            let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
+            let mean_q_current = scalar(&current.clone().mean());
+            let mean_q_next = scalar(&next.clone().mean());
             let candidates = penalty_candidates(
                 random.clone(),
                 current,
@@ -416,12 +429,13 @@ impl CqlTrainer {
                 c.importance_sample,
             );
             let gap = conservative_gap(candidates, data.clone(), c.temperature);
-            let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
             let out = CriticBranch {
                 mse: scalar(&mse),
                 gap: scalar(&gap),
                 mean_q: scalar(&data.mean()),
                 mean_q_random: scalar(&random.mean()),
+                mean_q_current,
+                mean_q_next,
                 grads: GradientsParams::new(),
             };
             // The Lagrange target shifts the penalty by a constant: no effect on the gradient.
@@ -444,6 +458,9 @@ impl CqlTrainer {
         metrics.average_qf1 = q1.mean_q;
         metrics.cql_q1_rand = q1.mean_q_random;
         metrics.cql_qf1_diff = q1.gap;
+        metrics.cql_qf2_diff = q2.gap;
+        metrics.cql_q1_current_actions = q1.mean_q_current;
+        metrics.cql_q1_next_actions = q1.mean_q_next;
         metrics.alpha_prime = if c.lagrange { alpha_prime } else { 0.0 };
         // −½ Σ_i α′·cql_alpha·(gap_i − target), differentiated in log α′ only.
         let alpha_prime_loss = c.lagrange.then(|| {
@@ -497,6 +514,8 @@ struct CriticBranch {
     gap: f64,
     mean_q: f64,
     mean_q_random: f64,
+    mean_q_current: f64,
+    mean_q_next: f64,
     grads: GradientsParams,
 }
 

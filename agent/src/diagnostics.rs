@@ -16,6 +16,7 @@ use crate::critic::TwinCritic;
 use crate::ctp::Ctp;
 use crate::qt::BatchTensors;
 use crate::sampler::{WindowBatch, WindowSampler};
+use crate::tanh_gaussian::TanhGaussianActor;
 
 /// Means over the real steps of the probe windows. Q is the min of the two critics given; without
 /// critics (DT, BC) every Q field is NaN (null in JSON) and the action gap is still measured.
@@ -79,6 +80,36 @@ impl CriticProbe {
         critic: Option<&TwinCritic>,
         device: &Device,
     ) -> CriticReport {
+        let tensors = BatchTensors::new(&self.batch, device);
+        let rows = self.batch.batch * self.batch.context;
+        let policy_actions = tensors
+            .predict_with(policy)
+            .reshape([rows, self.batch.action_dim]);
+        self.summarise(&tensors, policy_actions, critic, device)
+    }
+
+    /// The report for a policy that acts on the state alone (CQL's actor, by its deterministic
+    /// action tanh(mean)), on the same windows: each position is one state.
+    pub fn report_state_policy(
+        &self,
+        actor: &TanhGaussianActor,
+        critic: &TwinCritic,
+        device: &Device,
+    ) -> CriticReport {
+        let tensors = BatchTensors::new(&self.batch, device);
+        let rows = self.batch.batch * self.batch.context;
+        let states = tensors.states.clone().reshape([rows, self.batch.state_dim]);
+        let policy_actions = actor.deterministic(states);
+        self.summarise(&tensors, policy_actions, Some(critic), device)
+    }
+
+    fn summarise(
+        &self,
+        tensors: &BatchTensors,
+        policy_actions: Tensor<2>,
+        critic: Option<&TwinCritic>,
+        device: &Device,
+    ) -> CriticReport {
         let (batch, mc, exact) = (&self.batch, &self.mc, &self.exact);
         let (windows, k, s, a) = (
             batch.batch,
@@ -86,7 +117,6 @@ impl CriticProbe {
             batch.state_dim,
             batch.action_dim,
         );
-        let tensors = BatchTensors::new(batch, device);
         let states = tensors.states.clone().reshape([windows * k, s]);
         let min_q = |actions: Tensor<2>| -> Vec<f64> {
             match critic {
@@ -102,7 +132,6 @@ impl CriticProbe {
             }
         };
         let data_actions = tensors.actions.clone().reshape([windows * k, a]);
-        let policy_actions = tensors.predict_with(policy).reshape([windows * k, a]);
         let zero = Tensor::<2>::from_data(
             TensorData::new(vec![0.0f32; windows * k * a], [windows * k, a]),
             device,

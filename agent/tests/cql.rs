@@ -361,3 +361,84 @@ fn cql_checkpoints_round_trip_and_resume_exactly() {
     .unwrap();
     assert!(err.to_string().contains("different configuration"), "{err}");
 }
+
+/// Zeroes the action rows of every critic's first layer (weights `[S + A, H]`), so that
+/// Q(s, a) is the same for every action.
+struct ForgetActions {
+    state_dim: usize,
+    inputs: usize,
+}
+
+impl burn::module::ModuleMapper for ForgetActions {
+    fn map_float<const D: usize>(
+        &mut self,
+        param: burn::module::Param<Tensor<D>>,
+    ) -> burn::module::Param<Tensor<D>> {
+        let dims = param.val().dims();
+        if D != 2 || dims[0] != self.inputs {
+            return param;
+        }
+        let (state_dim, width) = (self.state_dim, dims[1]);
+        param.map(|w| {
+            let device = w.device();
+            let mut v = w.into_data().try_to_vec::<f32>().unwrap();
+            v[state_dim * width..].iter_mut().for_each(|x| *x = 0.0);
+            Tensor::from_data(TensorData::new(v, dims), &device).require_grad()
+        })
+    }
+}
+
+#[test]
+fn the_logged_q_fields_on_a_fixed_batch_are_the_critics_values_and_the_gap_is_ln_31() {
+    use burn::module::Module;
+    let device = Device::flex();
+    let data = chain(5, 4);
+    let sampler = TransitionSampler::new(&data, false);
+    let batch = sampler.batch(&[0, 3, 7, 12, 19]);
+    for lagrange in [false, true] {
+        // Without importance sampling the logsumexp runs over the 30 sampled actions and the
+        // data's: 31 equal values when Q ignores the action, so the gap is T·ln 31 exactly.
+        let config = small(1)
+            .with_importance_sample(false)
+            .with_temperature(2.0)
+            .with_lagrange(lagrange);
+        let mut trainer = CqlTrainer::new(config, 1, 1, &device);
+        trainer.critic = trainer.critic.clone().map(&mut ForgetActions {
+            state_dim: 1,
+            inputs: 2,
+        });
+        let (_, critic) = trainer.inference_models();
+        let states = t2(&batch.states, 5, 1);
+        let any_action = t2(&[0.9, -0.9, 0.0, 0.3, -0.5], 5, 1);
+        let (q1, q2) = critic.forward(states.clone(), any_action);
+        let q1: Vec<f32> = q1.into_data().try_to_vec().unwrap();
+        let q2: Vec<f32> = q2.into_data().try_to_vec().unwrap();
+        // The batch's Q is not constant across states (a gap test on one value would not
+        // catch a mean taken over the wrong axis).
+        assert!(q1.iter().any(|q| (q - q1[0]).abs() > 1e-4), "{q1:?}");
+        let mean_q1 = q1.iter().map(|&q| q as f64).sum::<f64>() / 5.0;
+        let m = trainer.train_step(&batch);
+        let close = |got: f64, want: f64, what: &str| {
+            assert!(
+                (got - want).abs() < 1e-5 * (1.0 + want.abs()),
+                "{what}: {got} vs {want} (lagrange {lagrange})"
+            )
+        };
+        close(m.average_qf1, mean_q1, "average_qf1");
+        close(m.cql_q1_rand, mean_q1, "cql_q1_rand");
+        close(m.cql_q1_current_actions, mean_q1, "cql_q1_current_actions");
+        close(m.cql_q1_next_actions, mean_q1, "cql_q1_next_actions");
+        close(m.cql_qf1_diff, 2.0 * 31f64.ln(), "cql_qf1_diff");
+        close(m.cql_qf2_diff, 2.0 * 31f64.ln(), "cql_qf2_diff");
+        assert!(
+            q2.iter().zip(&q1).any(|(a, b)| a != b),
+            "twin critics differ"
+        );
+        // α′ is logged as the weight the step used: e^(log α′ = 1) at the first step.
+        close(
+            m.alpha_prime,
+            if lagrange { 1f64.exp() } else { 0.0 },
+            "alpha_prime",
+        );
+    }
+}
