@@ -15,8 +15,12 @@ use crate::tanh_gaussian::TanhGaussianActor;
 /// States per batched pass when estimating values (bounds the pass's memory).
 const VALUE_CHUNK: usize = 4096;
 
-/// V(s) = mean over `samples` actions a ~ π(s) of min(Q1, Q2)(s, a), for every row of the
+/// V(s) = mean over `samples` actions a ~ π(s) of ½(Q1 + Q2)(s, a), for every row of the
 /// normalised `states` `[N, S]`; the noise comes from `seed`.
+///
+/// As the QDT authors' d3rlpy reproduction computes it: `predict_value` at 10 actions from
+/// `sample_action`, which reduces d3rlpy's critic ensemble by its mean (not the min that the
+/// TD target takes), with no discounting beyond the critic's own.
 pub fn state_values(
     actor: &TanhGaussianActor,
     critic: &TwinCritic,
@@ -42,8 +46,8 @@ pub fn state_values(
             .unsqueeze_dim::<3>(1)
             .repeat_dim(1, samples)
             .reshape([n * samples, state_dim]);
-        let q = critic
-            .min_q(repeated, actions)
+        let (q1, q2) = critic.forward(repeated, actions);
+        let q = ((q1 + q2) / 2.0)
             .reshape([n, samples])
             .mean_dim(1)
             .into_data()
@@ -70,6 +74,28 @@ pub fn relabel_returns(rewards: &[f32], trajectories: &[Range<usize>], values: &
     rtg
 }
 
+/// How many relabelled returns-to-go exceed the true (undiscounted) ones, and the mean raise
+/// of those: a relabelling that raised none gives DT exactly DT's batches.
+pub fn raised_returns(
+    rewards: &[f32],
+    trajectories: &[Range<usize>],
+    relabelled: &[f32],
+) -> (usize, f64) {
+    let (mut count, mut total) = (0usize, 0.0f64);
+    for range in trajectories {
+        let mut true_rtg = 0.0f64;
+        for t in range.clone().rev() {
+            true_rtg += rewards[t] as f64;
+            let raise = relabelled[t] as f64 - true_rtg;
+            if raise > 1e-3 * (1.0 + true_rtg.abs()) {
+                count += 1;
+                total += raise;
+            }
+        }
+    }
+    (count, if count > 0 { total / count as f64 } else { 0.0 })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -90,5 +116,23 @@ mod tests {
         let mut other = values;
         other[3] = 1e6;
         assert_eq!(relabel_returns(&rewards, &[0..3, 3..7], &other), rtg);
+    }
+
+    #[test]
+    fn the_raised_count_is_the_steps_a_known_value_lifted_above_the_true_return() {
+        let rewards = [1.0, 0.0, 2.0, 0.0, 0.0, 5.0, 1.0];
+        let trajectories = [0..3, 3..7];
+        // True returns-to-go 3, 2, 2 | 6, 6, 6, 1.
+        // A value below every true return raises nothing: DT's batches.
+        let low = [0.5; 7];
+        let rtg = relabel_returns(&rewards, &trajectories, &low);
+        assert_eq!(raised_returns(&rewards, &trajectories, &rtg), (0, 0.0));
+        // V(s1) = 4 > 2 lifts step 0 (1 + 4 = 5, by 2); V(s6) = 7 > 1 lifts step 5 to 12 and,
+        // through the recursion, steps 4 and 3 to 12 (by 6 each). Four of seven, mean 5.
+        let known = [9.0, 4.0, 1.0, 3.0, 10.0, 0.5, 7.0];
+        let rtg = relabel_returns(&rewards, &trajectories, &known);
+        let (count, mean) = raised_returns(&rewards, &trajectories, &rtg);
+        assert_eq!(count, 4);
+        assert!((mean - (2.0 + 6.0 * 3.0) / 4.0).abs() < 1e-12, "{mean}");
     }
 }
