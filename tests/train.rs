@@ -104,7 +104,7 @@ fn train_baseline(method: &str, data: &Path, cache: &Path, out: &Path) -> Output
 
 /// CQL and QDT through `train`, on the same data as the QT test. CQL's 1500 steps were chosen
 /// on evaluation returns (at 3000 it falls to −23.9: its conservative Q is still drifting
-/// down at CORL's learning rates, see issue 12), so this only guards that it learns at all.
+/// down at CORL's learning rates), so this only guards that it learns at all.
 /// QDT's DT does not beat random at this budget (neither does plain DT: −8.5), so for it the
 /// test checks the pipeline: the shared CQL stage, relabelled returns that never lower the
 /// true ones, and the result's fields.
@@ -134,6 +134,26 @@ fn cql_learns_umaze_and_qdt_reuses_its_cql_stage() {
         result["config"]["lagrange"], true,
         "maze2d uses CORL's Lagrange CQL"
     );
+    // CORL's diagnostics every 10 steps, and the critic probe after every evaluation.
+    let log = std::fs::read_to_string(cql_out.join("log.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let train = lines.iter().find(|l| l["kind"] == "train").unwrap();
+    for field in [
+        "cql_q1_current_actions",
+        "cql_q1_next_actions",
+        "cql_q1_rand",
+        "alpha_prime",
+        "cql_qf1_diff",
+    ] {
+        assert!(train["metrics"][field].is_f64(), "{field}: {train}");
+    }
+    let probes: Vec<&serde_json::Value> = lines.iter().filter(|l| l["kind"] == "critic").collect();
+    assert_eq!(probes.len(), 2, "one probe per evaluation");
+    assert!(probes[1]["report"]["q_policy"].is_f64(), "{}", probes[1]);
+    assert!(stderr(&run).contains("Q at data"), "{}", stderr(&run));
 
     let qdt_out = tmp.path().join("qdt");
     let run = train_baseline("qdt", &data, &cache, &qdt_out);
@@ -145,7 +165,8 @@ fn cql_learns_umaze_and_qdt_reuses_its_cql_stage() {
     let stage = Path::new(result["cql_stage"]["dir"].as_str().unwrap()).to_path_buf();
     assert!(stage.starts_with(&cache));
     // The relabelled returns-to-go are at least the true ones, transition by transition.
-    let bytes = std::fs::read(stage.join("relabelled_rtg.f32le")).unwrap();
+    let bytes =
+        std::fs::read(stage.join("relabelled_rtg-mean-twin-q-10-policy-samples.f32le")).unwrap();
     let relabelled: Vec<f32> = bytes
         .chunks_exact(4)
         .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
@@ -159,6 +180,8 @@ fn cql_learns_umaze_and_qdt_reuses_its_cql_stage() {
             assert!(relabelled[t] >= true_rtg - 1e-3 * (1.0 + true_rtg.abs()));
         }
     }
+    let fraction = result["cql_stage"]["raised_fraction"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&fraction), "{fraction}");
     let qdt = result["summary"]["last"][1]["mean_normalized"]
         .as_f64()
         .unwrap();

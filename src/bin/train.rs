@@ -16,8 +16,9 @@ use qtbench_agent::presets::{cql_hyperparameters, task_hyperparameters};
 use qtbench_agent::qdt::{relabel_returns, state_values};
 use qtbench_agent::targets::TargetKind;
 use qtbench_agent::{
-    evaluate, evaluate_actor, CqlConfig, CqlTrainer, CriticProbe, DeviceChoice, EvalConfig,
-    EvalResult, Method, QtConfig, QtTrainer, Selection, TransitionSampler, WindowSampler,
+    evaluate, evaluate_actor, CqlConfig, CqlTrainer, CriticProbe, CriticReport, DeviceChoice,
+    EvalConfig, EvalResult, Method, QtConfig, QtTrainer, Selection, TransitionSampler,
+    WindowSampler,
 };
 use qtbench_datasets::format::{sha256_hex, write_atomic};
 use qtbench_datasets::{Dataset, Manifest};
@@ -115,6 +116,11 @@ struct Args {
     /// QDT: gradient steps of its CQL stage [default: as --steps].
     #[arg(long)]
     cql_steps: Option<usize>,
+    /// QDT: evaluate its CQL stage every this many steps [default: --eval-every scaled from
+    /// --steps to --cql-steps], so that a `--method cql` run with the same steps and
+    /// evaluations is the same cached stage.
+    #[arg(long)]
+    cql_eval_every: Option<usize>,
     /// Where CQL runs live, keyed by dataset sha256, configuration and evaluation settings,
     /// so `--method cql` and every `--method qdt` of the same (dataset, seed) share one.
     #[arg(long, default_value = "results/cache")]
@@ -362,6 +368,10 @@ const CRITIC_PROBE_SEED: u64 = 0x5EED_C817;
 /// Policy actions per state in QDT's value estimate V(s) (Yamagata et al.: 10).
 const QDT_VALUE_SAMPLES: usize = 10;
 
+/// How V(s) is estimated, recorded beside every QDT run and naming the relabelling's cache
+/// file, so a stage relabelled another way is relabelled again.
+const QDT_VALUE_ESTIMATE: &str = "mean-twin-q-10-policy-samples";
+
 /// What one training step reports: its log record, the progress bar's message and the
 /// recording's scalars.
 struct StepReport {
@@ -377,6 +387,51 @@ struct Diagnostic {
     record: serde_json::Value,
     #[cfg_attr(not(feature = "rerun"), allow(dead_code))]
     scalars: Vec<(&'static str, f64)>,
+}
+
+/// `value` to `digits` decimals, or "n/a" where the probe has nothing to measure it on (no
+/// terminal-ended window, as on maze2d).
+fn shown(value: f64, digits: usize) -> String {
+    if value.is_finite() {
+        format!("{value:.digits$}")
+    } else {
+        "n/a".to_string()
+    }
+}
+
+/// The critic probe's line, log record and recording scalars.
+fn critic_diagnostic(report: &CriticReport, has_critic: bool) -> Diagnostic {
+    let line = if has_critic {
+        format!(
+            "Q at data {} (MC return {}, over-estimate on terminal-ended {}, corr {}), at policy {}, at zero {}; action RMS gap {}",
+            shown(report.q_data, 1),
+            shown(report.mc_return, 1),
+            shown(report.overestimate_terminal, 1),
+            shown(report.q_mc_correlation, 2),
+            shown(report.q_policy, 1),
+            shown(report.q_zero, 1),
+            shown(report.action_rms_gap, 3)
+        )
+    } else {
+        format!(
+            "action RMS gap to the data {}",
+            shown(report.action_rms_gap, 3)
+        )
+    };
+    let scalars = [
+        ("critic/q_data", report.q_data),
+        ("critic/q_policy", report.q_policy),
+        ("critic/mc_return", report.mc_return),
+        ("critic/action_rms_gap", report.action_rms_gap),
+    ]
+    .into_iter()
+    .filter(|(_, value)| value.is_finite())
+    .collect();
+    Diagnostic {
+        line,
+        record: serde_json::to_value(report).expect("serialisable"),
+        scalars,
+    }
 }
 
 /// One method's trainer, data and evaluation behind the loop every method shares.
@@ -519,34 +574,7 @@ impl Learner for TransformerLearner {
     fn diagnose(&self) -> Option<Diagnostic> {
         let (policy, critic) = self.trainer.inference_models();
         let report = self.probe.report(&policy, critic.as_ref(), &self.device);
-        let line = if critic.is_none() {
-            format!("action RMS gap to the data {:.3}", report.action_rms_gap)
-        } else {
-            format!(
-                "Q at data {:.1} (MC return {:.1}, over-estimate on terminal-ended {:.1}, corr {:.2}), at policy {:.1}, at zero {:.1}; action RMS gap {:.3}",
-                report.q_data,
-                report.mc_return,
-                report.overestimate_terminal,
-                report.q_mc_correlation,
-                report.q_policy,
-                report.q_zero,
-                report.action_rms_gap
-            )
-        };
-        let scalars = [
-            ("critic/q_data", report.q_data),
-            ("critic/q_policy", report.q_policy),
-            ("critic/mc_return", report.mc_return),
-            ("critic/action_rms_gap", report.action_rms_gap),
-        ]
-        .into_iter()
-        .filter(|(_, value)| value.is_finite())
-        .collect();
-        Some(Diagnostic {
-            line,
-            record: serde_json::to_value(report).expect("serialisable"),
-            scalars,
-        })
+        Some(critic_diagnostic(&report, critic.is_some()))
     }
 
     fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()> {
@@ -558,6 +586,8 @@ impl Learner for TransformerLearner {
 struct CqlLearner {
     trainer: CqlTrainer,
     sampler: TransitionSampler,
+    /// The critic probe on the windows QT's small preset probes (each position one state).
+    probe: CriticProbe,
     eval: EvalConfig,
     manifest: Manifest,
     device: Device,
@@ -581,10 +611,22 @@ impl CqlLearner {
         } else {
             (CqlTrainer::new(config.clone(), s, a, &device), None)
         };
+        let task = task_hyperparameters(&manifest);
+        let windows = QtConfig::cpu_small(Method::Qt)
+            .with_rtg_scale(task.rtg_scale)
+            .with_delayed_reward(config.delayed_reward)
+            .sampler_config();
+        let probe = CriticProbe::new(
+            &WindowSampler::new(dataset, windows, config.seed),
+            config.discount as f32,
+            CRITIC_PROBE_WINDOWS,
+            CRITIC_PROBE_SEED,
+        );
         Ok((
             Self {
                 trainer,
                 sampler: TransitionSampler::new(&dataset.transitions, config.delayed_reward),
+                probe,
                 eval: eval_config(&manifest, episodes, config.seed, None),
                 manifest,
                 device,
@@ -612,14 +654,24 @@ impl Learner for CqlLearner {
         StepReport {
             metrics: serde_json::to_value(m).expect("serialisable"),
             message: format!(
-                "Q {:.2} gap {:.2} α {:.3} α′ {:.2}",
-                m.average_qf1, m.cql_qf1_diff, m.alpha, m.alpha_prime
+                "Q data {:.2} π(s) {:.2} π(s′) {:.2} rand {:.2} gap {:.2} α {:.3} α′ {:.2}",
+                m.average_qf1,
+                m.cql_q1_current_actions,
+                m.cql_q1_next_actions,
+                m.cql_q1_rand,
+                m.cql_qf1_diff,
+                m.alpha,
+                m.alpha_prime
             ),
             scalars: vec![
                 ("train/critic_loss", m.qf1_loss),
                 ("train/mean_q", m.average_qf1),
+                ("train/cql_q1_current_actions", m.cql_q1_current_actions),
+                ("train/cql_q1_next_actions", m.cql_q1_next_actions),
+                ("train/cql_q1_rand", m.cql_q1_rand),
                 ("train/cql_gap", m.cql_qf1_diff),
                 ("train/alpha", m.alpha),
+                ("train/alpha_prime", m.alpha_prime),
                 ("train/policy_loss", m.policy_loss),
             ],
         }
@@ -638,7 +690,11 @@ impl Learner for CqlLearner {
     }
 
     fn diagnose(&self) -> Option<Diagnostic> {
-        None
+        let (actor, critic) = self.trainer.inference_models();
+        let report = self
+            .probe
+            .report_state_policy(&actor, &critic, &self.device);
+        Some(critic_diagnostic(&report, true))
     }
 
     fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()> {
@@ -865,16 +921,17 @@ fn resume_hint(out: &Path) -> String {
 /// The CQL run for this dataset, configuration and evaluation settings: reused when finished,
 /// resumed when interrupted, trained otherwise, in `<cache-dir>/cql/<dataset>-<key>-s<seed>`
 /// where the key hashes the dataset's sha256, the configuration and the evaluation settings.
+#[allow(clippy::too_many_arguments)]
 fn cql_stage(
     args: &Args,
     dataset: &Dataset,
     config: &CqlConfig,
+    eval_every: usize,
     record: Option<&Path>,
     restart: bool,
     device: &Device,
 ) -> Result<(PathBuf, RunSummary)> {
     let manifest = &dataset.manifest;
-    let eval_every = args.eval_every.unwrap_or((config.steps / 5).max(1));
     let mut key = serde_json::json!({
         "dataset_sha256": manifest.sha256,
         "config": config,
@@ -955,7 +1012,7 @@ fn relabelled_returns(
     config: &CqlConfig,
     device: &Device,
 ) -> Result<Vec<f32>> {
-    let path = stage.join("relabelled_rtg.f32le");
+    let path = stage.join(format!("relabelled_rtg-{QDT_VALUE_ESTIMATE}.f32le"));
     let n = dataset.transitions.len();
     if let Ok(bytes) = fs::read(&path) {
         if bytes.len() == 4 * n {
@@ -994,22 +1051,12 @@ fn relabelled_returns(
     Ok(rtg)
 }
 
-/// How many relabelled returns-to-go exceed the true ones, and by how much on average.
 fn raised_returns(dataset: &Dataset, relabelled: &[f32]) -> (usize, f64) {
-    let rewards = &dataset.transitions.rewards;
-    let (mut count, mut total) = (0usize, 0.0f64);
-    for range in dataset.trajectories() {
-        let mut true_rtg = 0.0f64;
-        for t in range.rev() {
-            true_rtg += rewards[t] as f64;
-            let raise = relabelled[t] as f64 - true_rtg;
-            if raise > 1e-3 * (1.0 + true_rtg.abs()) {
-                count += 1;
-                total += raise;
-            }
-        }
-    }
-    (count, if count > 0 { total / count as f64 } else { 0.0 })
+    qtbench_agent::qdt::raised_returns(
+        &dataset.transitions.rewards,
+        &dataset.trajectories(),
+        relabelled,
+    )
 }
 
 fn print_result(
@@ -1040,6 +1087,23 @@ fn main() -> Result<()> {
 }
 
 fn run(args: Args) -> Result<()> {
+    if args.method != Algorithm::Qdt {
+        if let Some(flag) = [
+            ("--cql-steps", args.cql_steps.is_some()),
+            ("--cql-eval-every", args.cql_eval_every.is_some()),
+        ]
+        .into_iter()
+        .find_map(|(flag, given)| given.then_some(flag))
+        {
+            bail!(
+                "{flag} sets QDT's CQL stage; --method {} has none (use --steps and --eval-every)",
+                args.method.name()
+            );
+        }
+    }
+    if args.eval_every == Some(0) || args.cql_eval_every == Some(0) || args.cql_steps == Some(0) {
+        bail!("--eval-every, --cql-eval-every and --cql-steps must be positive");
+    }
     let device = args.device.device().map_err(|e| anyhow::anyhow!(e))?;
     let dataset = qtbench_datasets::load(&args.dataset)
         .with_context(|| format!("loading dataset {}", args.dataset.display()))?;
@@ -1056,10 +1120,12 @@ fn run(args: Args) -> Result<()> {
 
     if args.method == Algorithm::Cql {
         let config = cql_config_from(&args, &manifest, args.steps)?;
+        let eval_every = args.eval_every.unwrap_or((config.steps / 5).max(1));
         let (stage, summary) = cql_stage(
             &args,
             &dataset,
             &config,
+            eval_every,
             args.record.as_deref(),
             args.restart,
             &device,
@@ -1077,19 +1143,33 @@ fn run(args: Args) -> Result<()> {
     let config = config_from(&args, &manifest)?;
     let (relabelled, extra) = if args.method == Algorithm::Qdt {
         let cql = cql_config_from(&args, &manifest, args.cql_steps.or(args.steps))?;
-        let (stage, _) = cql_stage(&args, &dataset, &cql, None, false, &device)?;
+        let eval_every = match (args.cql_eval_every, args.eval_every) {
+            (Some(every), _) => every,
+            // The transformer's evaluation points, at the same fractions of the stage.
+            (None, Some(every)) => {
+                let scaled = every as u128 * cql.steps as u128 / config.steps.max(1) as u128;
+                (scaled as usize).max(1)
+            }
+            (None, None) => (cql.steps / 5).max(1),
+        };
+        let (stage, _) = cql_stage(&args, &dataset, &cql, eval_every, None, false, &device)?;
         let rtg = relabelled_returns(&stage, &dataset, &cql, &device)?;
         let raised = raised_returns(&dataset, &rtg);
+        let fraction = raised.0 as f64 / rtg.len().max(1) as f64;
         eprintln!(
-            "QDT: the CQL value raised {} of {} returns-to-go (mean raise of those {:.2})",
+            "QDT: the CQL value raised {} of {} returns-to-go ({:.2} %; mean raise of those {:.2})",
             raised.0,
             rtg.len(),
+            100.0 * fraction,
             raised.1
         );
         let extra = serde_json::json!({ "cql_stage": {
             "dir": stage,
             "config": cql,
+            "eval_every": eval_every,
+            "value_estimate": QDT_VALUE_ESTIMATE,
             "raised_returns": raised.0,
+            "raised_fraction": fraction,
             "mean_raise": raised.1,
         } });
         (Some(rtg), extra)
