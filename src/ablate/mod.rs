@@ -73,23 +73,36 @@ pub fn dataset_dir(data: &Path, preset: &Preset, dataset: &str) -> PathBuf {
 /// `train`'s arguments for one run, its directories aside (RTG targets still as fractions of
 /// the expert return).
 fn run_flags(cell: &Cell, seed: u64, preset: &Preset) -> Vec<Arg> {
-    let mut flags: Vec<Arg> = [
+    let schedule = preset.schedule(&cell.method);
+    let mut flags: Vec<String> = [
         "--method",
         &cell.method,
         "--preset",
         &preset.network,
         "--steps",
-        &preset.steps.to_string(),
+        &schedule.steps.to_string(),
         "--eval-every",
-        &preset.eval_every.to_string(),
-        "--eval-episodes",
-        &preset.episodes(&cell.dataset).to_string(),
-        "--seed",
-        &seed.to_string(),
+        &schedule.eval_every.to_string(),
     ]
     .into_iter()
-    .map(|a| Arg::Plain(a.to_string()))
+    .map(str::to_string)
     .collect();
+    if cell.method == "qdt" {
+        let stage = preset.cql_stage_schedule();
+        flags.extend([
+            "--cql-steps".to_string(),
+            stage.steps.to_string(),
+            "--cql-eval-every".to_string(),
+            stage.eval_every.to_string(),
+        ]);
+    }
+    flags.extend([
+        "--eval-episodes".to_string(),
+        preset.episodes(&cell.dataset).to_string(),
+        "--seed".to_string(),
+        seed.to_string(),
+    ]);
+    let mut flags: Vec<Arg> = flags.into_iter().map(Arg::Plain).collect();
     flags.extend(preset.train_flags(cell).into_iter().map(Arg::Plain));
     flags.extend(cell.args.iter().cloned());
     flags
@@ -207,6 +220,54 @@ mod tests {
         assert!(!joined.contains("critic_hidden"), "{joined}");
         let joined = args_of("sparse-reward", "hopper-medium dense", "DT", 0, 1.0);
         assert!(!joined.contains("critic_hidden"), "{joined}");
+    }
+
+    #[test]
+    fn every_method_trains_the_same_fraction_of_its_reference_budget() {
+        let t = table("stitching").unwrap();
+        let args_of = |preset: &Preset, column: &str| {
+            let cell = t.cell("medium", column).unwrap();
+            let (d, o, c) = (Path::new("d"), Path::new("o"), Path::new("c"));
+            train_args(cell, 0, preset, d, o, c, 1.0).join(" ")
+        };
+        let quick = preset("quick").unwrap();
+        assert!((quick.budget_fraction() - 0.03).abs() < 1e-12);
+        // 3 % of the paper's 100k for the transformers, of CORL's 1M for CQL.
+        for column in ["QT", "DT"] {
+            let joined = args_of(&quick, column);
+            assert!(
+                joined.contains("--steps 3000 --eval-every 1500 "),
+                "{joined}"
+            );
+            assert!(!joined.contains("--cql-steps"), "{joined}");
+        }
+        let joined = args_of(&quick, "CQL");
+        assert!(
+            joined.contains("--steps 30000 --eval-every 15000 "),
+            "{joined}"
+        );
+        // QDT's DT as DT, its CQL stage as the CQL cell (so the two share one run).
+        let joined = args_of(&quick, "QDT");
+        assert!(
+            joined.contains(
+                "--steps 3000 --eval-every 1500 --cql-steps 30000 --cql-eval-every 15000 "
+            ),
+            "{joined}"
+        );
+        let paper = preset("paper").unwrap();
+        assert_eq!(paper.schedule("cql").steps, 1_000_000);
+        assert_eq!(paper.schedule("qt").steps, 100_000);
+        // An override of the steps moves every method's budget with it.
+        let longer = quick.with_overrides(&["steps=5000".into()]).unwrap();
+        assert_eq!(longer.schedule("cql").steps, 50_000);
+        assert_eq!(longer.cql_stage_schedule(), longer.schedule("cql"));
+        let text = longer.budget_description();
+        assert!(text.contains("5%") && text.contains("50000"), "{text}");
+        // A schedule never rounds down to nothing.
+        let tiny = preset("smoke")
+            .unwrap()
+            .with_overrides(&["steps=1".into(), "eval_every=1".into()]);
+        assert_eq!(tiny.unwrap().schedule("qt").steps, 1);
     }
 
     fn record_of(table: &Table, row: &str, column: &str, seed: u64, p: &Preset) -> RunRecord {

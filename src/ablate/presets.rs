@@ -10,9 +10,11 @@ pub struct Preset {
     pub name: String,
     /// `train --preset`: network sizes (`small` or `paper`).
     pub network: String,
-    /// Gradient steps of every method (QDT's DT and its CQL stage too).
+    /// Gradient steps of a method whose reference budget is the paper's 100k (QT, DT, BC,
+    /// QDT's DT); every other method trains the same fraction of its own ([`Preset::schedule`]).
     pub steps: usize,
-    /// Evaluate every this many steps (the last step is always evaluated).
+    /// Evaluate every this many of those steps (the last step is always evaluated); scaled
+    /// with the steps for the other methods, so every run is evaluated as often.
     pub eval_every: usize,
     /// Evaluation episodes on maze2d (their returns are bimodal: reach-and-stay or nothing).
     pub maze_episodes: usize,
@@ -36,6 +38,27 @@ pub struct Preset {
 
 /// Every preset's name.
 pub const PRESET_NAMES: [&str; 3] = ["smoke", "quick", "paper"];
+
+/// The paper's QT budget (100k gradient steps), which DT and BC train too: `Preset::steps`
+/// counts in these, and a preset's budget fraction is `steps` over it.
+pub const TRANSFORMER_REFERENCE_STEPS: usize = 100_000;
+
+/// Gradient steps of `method`'s reference run, what its reference implementation trains:
+/// the paper's 100k for the transformers (QT, DT, BC; QDT's DT), CORL's 1M for CQL. QDT's
+/// CQL stage is a CQL run ([`Preset::cql_stage_schedule`]).
+pub fn reference_steps(method: &str) -> usize {
+    match method {
+        "cql" => 1_000_000,
+        _ => TRANSFORMER_REFERENCE_STEPS,
+    }
+}
+
+/// How many gradient steps a run trains and how often it is evaluated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Schedule {
+    pub steps: usize,
+    pub eval_every: usize,
+}
 
 /// The preset called `name`.
 ///
@@ -103,6 +126,44 @@ pub fn preset(name: &str) -> Result<Preset, String> {
 }
 
 impl Preset {
+    /// The budget rule: every method trains the same fraction of its own reference budget
+    /// ([`reference_steps`]), `steps / 100k`, evaluated at the same fractions of its run.
+    pub fn budget_fraction(&self) -> f64 {
+        self.steps as f64 / TRANSFORMER_REFERENCE_STEPS as f64
+    }
+
+    /// `method`'s schedule under the budget rule (QDT: its DT's).
+    pub fn schedule(&self, method: &str) -> Schedule {
+        let scale = |n: usize| {
+            let scaled =
+                n as u128 * reference_steps(method) as u128 / TRANSFORMER_REFERENCE_STEPS as u128;
+            (scaled as usize).max(1)
+        };
+        Schedule {
+            steps: scale(self.steps),
+            eval_every: scale(self.eval_every),
+        }
+    }
+
+    /// QDT's CQL stage trains as a CQL cell does, so the two share one run.
+    pub fn cql_stage_schedule(&self) -> Schedule {
+        self.schedule("cql")
+    }
+
+    /// The rule and each method's steps, in one sentence for reports and `ablate list`.
+    pub fn budget_description(&self) -> String {
+        let percent = 100.0 * self.budget_fraction();
+        format!(
+            "every method trains {percent:.3}% of its reference budget: QT, DT, BC and QDT's DT {} steps (of the paper's 100k), \
+             CQL and QDT's CQL stage {} steps (of CORL's 1M), each evaluated every {} and {} steps",
+            self.schedule("qt").steps,
+            self.schedule("cql").steps,
+            self.schedule("qt").eval_every,
+            self.schedule("cql").eval_every,
+        )
+        .replace(".000%", "%")
+    }
+
     pub fn is_maze(dataset: &str) -> bool {
         dataset.starts_with("maze2d-")
     }

@@ -86,6 +86,24 @@ pub fn cell_stats(records: &[RunRecord], row: &str, column: &str) -> Option<Cell
     })
 }
 
+/// The fraction of returns-to-go QDT's relabelling raised in a run, from its record (None:
+/// not a QDT run, or one recorded before the fraction was).
+pub fn raised_fraction(record: &RunRecord) -> Option<f64> {
+    let stage = record.train_result.get("cql_stage")?;
+    stage.get("raised_fraction")?.as_f64()
+}
+
+/// Whether every QDT record of (row, column) raised no return-to-go: its DT trained on DT's
+/// batches, so the cell is DT's.
+fn relabelled_nothing(records: &[RunRecord], row: &str, column: &str) -> bool {
+    let fractions: Vec<Option<f64>> = records
+        .iter()
+        .filter(|r| r.row == row && r.column == column && r.method == "qdt")
+        .map(raised_fraction)
+        .collect();
+    !fractions.is_empty() && fractions.iter().all(|f| *f == Some(0.0))
+}
+
 fn fmt_paper(p: Option<f64>) -> String {
     p.map_or("–".into(), |v| format!("{v:.1}"))
 }
@@ -95,10 +113,11 @@ fn fmt_paper(p: Option<f64>) -> String {
 pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String {
     let mut out = format!("## {}\n\n", table.title);
     out.push_str(&format!(
-        "Preset `{}` ({} network{}, {} steps, evaluation every {} steps, {} maze / {} locomotion episodes), seeds {:?}. \
+        "Preset `{}` ({} network{}, {} maze / {} locomotion evaluation episodes), seeds {:?}. Budget rule: {}. \
          Each cell: normalised score, mean ± standard error over seeds, of the **last** evaluation / of the **best** \
          evaluation (selected on evaluation returns, as the paper reports), then the paper's number (mean of 3 seeds, \
-         D4RL; qtbench's environments are re-creations, so only orderings compare). Bold: the {} best last score.\n\n",
+         D4RL; qtbench's environments are re-creations, so only orderings compare). Bold: the {} best last score. \
+         \"≡ DT\": a QDT cell whose CQL value raised no return-to-go on any seed, so its DT saw DT's batches.\n\n",
         preset.name,
         preset.network,
         [
@@ -112,11 +131,10 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
         .into_iter()
         .flatten()
         .collect::<String>(),
-        preset.steps,
-        preset.eval_every,
         preset.maze_episodes,
         preset.locomotion_episodes,
         preset.seeds,
+        preset.budget_description(),
         if table.columns.len() == 1 {
             "column's"
         } else {
@@ -176,8 +194,13 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
                         } else {
                             String::new()
                         };
+                        let same_as_dt = if relabelled_nothing(records, row, column) {
+                            " ≡ DT"
+                        } else {
+                            ""
+                        };
                         format!(
-                            "{last} / {:.1} ± {:.1} (paper {}){partial}",
+                            "{last} / {:.1} ± {:.1} (paper {}){same_as_dt}{partial}",
                             s.best_mean,
                             s.best_stderr,
                             fmt_paper(paper)
@@ -427,5 +450,41 @@ mod tests {
             .lines()
             .filter(|l| l.starts_with("| ") && l.contains("**"));
         assert_eq!(bold_rows.count(), 1, "{md}");
+    }
+    #[test]
+    fn a_qdt_cell_that_raised_no_return_reads_as_dt_and_the_header_states_the_budgets() {
+        let t = table("stitching").unwrap();
+        let qdt = |row: &str, seed: u64, fraction: Option<f64>| {
+            let mut r = record(row, "QDT", seed, 1.0, 2.0);
+            r.method = "qdt".into();
+            r.train_result = match fraction {
+                Some(f) => serde_json::json!({"cql_stage": {"raised_fraction": f}}),
+                None => serde_json::json!({}),
+            };
+            r
+        };
+        let records = vec![
+            qdt("umaze", 0, Some(0.0)),
+            qdt("umaze", 1, Some(0.0)),
+            qdt("medium", 0, Some(0.0)),
+            qdt("medium", 1, Some(0.25)),
+            qdt("large", 0, None),
+        ];
+        assert_eq!(raised_fraction(&records[3]), Some(0.25));
+        assert_eq!(raised_fraction(&records[4]), None);
+        let md = markdown(&t, &preset("quick").unwrap(), &records);
+        let line = |row: &str| {
+            md.lines()
+                .find(|l| l.starts_with(&format!("| {row} |")))
+                .unwrap()
+                .to_string()
+        };
+        assert!(line("umaze").contains("(paper 57.3) ≡ DT"), "{md}");
+        // One seed raised a quarter: not DT's. A record without the field says nothing.
+        assert!(!line("medium").contains("≡ DT"), "{md}");
+        assert!(!line("large").contains("≡ DT"), "{md}");
+        assert!(md.contains("CQL and QDT's CQL stage 30000 steps"), "{md}");
+        assert!(md.contains("QT, DT, BC and QDT's DT 3000 steps"), "{md}");
+        assert!(md.contains("3% of its reference budget"), "{md}");
     }
 }

@@ -114,14 +114,15 @@ fn main() -> Result<()> {
     }
 }
 
-/// Steps per second of one run of `method` at `network`, from this table's finished runs when
-/// there are some, else as measured on this 2-core machine on 2026-12-15 (small network, one
-/// job: QT ≈ 15, DT and BC ≈ 28 steps/s on maze2d-medium; CQL ≈ 130; paper network ≈ 8× slower).
+/// Steps per second of one run of `method` at `network` (QDT: its DT), from this table's
+/// finished runs when there are some, else as measured on this 2-core machine on 2026-12-15
+/// (small network, one job: QT ≈ 15, DT and BC ≈ 28 steps/s on maze2d-medium; CQL ≈ 130;
+/// paper network ≈ 8× slower).
 fn steps_per_second(method: &str, network: &str, records: &[RunRecord]) -> f64 {
     let measured: Vec<f64> = records
         .iter()
         .filter(|r| r.method == method && r.preset.network == network && r.wall_seconds > 0.0)
-        .map(|r| r.preset.steps as f64 / r.wall_seconds)
+        .map(|r| r.preset.schedule(method).steps as f64 / r.wall_seconds)
         .collect();
     if !measured.is_empty() {
         return measured.iter().sum::<f64>() / measured.len() as f64;
@@ -129,8 +130,6 @@ fn steps_per_second(method: &str, network: &str, records: &[RunRecord]) -> f64 {
     let small = match method {
         "qt" => 15.0,
         "cql" => 130.0,
-        // QDT: its DT plus its (shared) CQL stage.
-        "qdt" => 1.0 / (1.0 / 28.0 + 1.0 / 130.0),
         _ => 28.0,
     };
     if network == "paper" {
@@ -140,9 +139,26 @@ fn steps_per_second(method: &str, network: &str, records: &[RunRecord]) -> f64 {
     }
 }
 
+/// Estimated seconds of one run of `cell` on one job. A QDT cell adds its CQL stage unless
+/// the table's CQL cell on the same dataset trains (and caches) it.
+fn run_seconds(table: &Table, cell: &plan::Cell, preset: &Preset, records: &[RunRecord]) -> f64 {
+    let own = |method: &str| {
+        preset.schedule(method).steps as f64 / steps_per_second(method, &preset.network, records)
+    };
+    let shared_stage = table
+        .cells
+        .iter()
+        .any(|c| c.method == "cql" && c.dataset == cell.dataset);
+    match cell.method.as_str() {
+        "qdt" if !shared_stage => own("qdt") + own("cql"),
+        method => own(method),
+    }
+}
+
 fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Result<()> {
     println!("preset {}: {}", preset.name, serde_json::to_string(preset)?);
     println!("presets: {}", PRESET_NAMES.join(", "));
+    println!("budget rule: {}", preset.budget_description());
     for name in TABLE_NAMES {
         if only.is_some_and(|o| o != name) {
             continue;
@@ -152,10 +168,7 @@ fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Result<()> {
         let records = current_records(&plan::table_dir(results, &table, preset), &table, preset)?;
         let seconds: f64 = runs
             .iter()
-            .map(|r| {
-                let cell = &table.cells[r.cell];
-                preset.steps as f64 / steps_per_second(&cell.method, &preset.network, &records)
-            })
+            .map(|r| run_seconds(&table, &table.cells[r.cell], preset, &records))
             .sum();
         println!(
             "\n{name}: {}\n  {} rows × {} columns = {} cells, {} runs at this preset ({} finished), about {:.1} h on one job",
@@ -167,6 +180,37 @@ fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Result<()> {
             records.len(),
             seconds / 3600.0
         );
+        let mut methods: Vec<&str> = Vec::new();
+        for cell in &table.cells {
+            if !methods.contains(&cell.method.as_str()) {
+                methods.push(&cell.method);
+            }
+        }
+        let per_method: Vec<String> = methods
+            .iter()
+            .map(|&method| {
+                let cells: Vec<&plan::Cell> =
+                    table.cells.iter().filter(|c| c.method == method).collect();
+                let mean = cells
+                    .iter()
+                    .map(|c| run_seconds(&table, c, preset, &records))
+                    .sum::<f64>()
+                    / cells.len() as f64;
+                let schedule = preset.schedule(method);
+                let stage = if method == "qdt" {
+                    format!(" + CQL stage {}", preset.cql_stage_schedule().steps)
+                } else {
+                    String::new()
+                };
+                format!(
+                    "{} {} steps{stage} (≈ {:.0} s a run)",
+                    method.to_uppercase(),
+                    schedule.steps,
+                    mean
+                )
+            })
+            .collect();
+        println!("  per method: {}", per_method.join(", "));
         println!("  datasets: {}", table.datasets().join(", "));
         for cell in &table.cells {
             let args: Vec<String> = preset
