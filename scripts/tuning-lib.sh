@@ -6,6 +6,8 @@
 #   JOBS         runs side by side, one thread each (first argument; default 2)
 #   --list       print the runs, run nothing
 #   ONLY=REGEX   only the runs whose name matches
+#   BIN=DIR      run the collect, train and ablate binaries in DIR instead of building them
+#                (e.g. a copy, so that rebuilding the checkout mid-sweep changes no run)
 #   mazes, bodies  the datasets the runs train on (collected first if missing)
 #   out          where each run's directory goes (result.json and log.jsonl are what lands)
 
@@ -20,9 +22,13 @@ tuning_main() {
     runs
     return 0
   fi
-  bin="${CARGO_TARGET_DIR:-target}/release"
   data=${DATA:-data/quick}
-  cargo build --release --bin collect --bin train --bin ablate
+  if [ -n "${BIN:-}" ]; then
+    bin=$BIN
+  else
+    bin="${CARGO_TARGET_DIR:-target}/release"
+    cargo build --release --bin collect --bin train --bin ablate
+  fi
   local selected
   selected=$(runs | grep -E -- "^(${ONLY:-.*}) ") || {
     echo "no run's name matches ONLY='$ONLY'" >&2

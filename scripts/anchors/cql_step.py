@@ -6,8 +6,8 @@ importance sampling, no Lagrange multiplier, automatic entropy tuning.
 
     python cql_step.py --corl CORL_CLONE --threads 1 [--steps 20] [--device cuda:0]
 
-CORL's module imports d4rl, gym, pyrallis and wandb at the top; none is used by the training
-step, so empty stand-ins are installed before the import.
+CORL's module imports d4rl, gym, pyrallis and wandb at the top, unused by the training step:
+they are stood in for (corl_module.py).
 It also times PyTorch's own GEMM on the critics' dominant shape, [7936, 256] x [256, 256] (the
 31 actions per state of batch 256 through a hidden layer), best of 5, the same measurement as
 `bench`'s "GEMM peak" for burn, so the two kernels are compared in the same run.
@@ -17,9 +17,7 @@ Prints one JSON line: {"anchor": "corl-cql", "threads": ..., "ms_per_step": ...,
 """
 import argparse
 import json
-import sys
 import time
-import types
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--corl", required=True, help="a checkout of tinkoff-ai/CORL")
@@ -27,18 +25,15 @@ parser.add_argument("--threads", type=int, default=1)
 parser.add_argument("--steps", type=int, default=20)
 parser.add_argument("--device", default="cpu", help="cpu, or cuda[:N]")
 args = parser.parse_args()
-for name in ("d4rl", "gym", "pyrallis", "wandb"):
-    sys.modules[name] = types.ModuleType(name)
-sys.modules["gym"].Env = object
-sys.modules["pyrallis"].wrap = lambda *a, **k: (lambda f: f)
-sys.path.insert(0, args.corl + "/algorithms/offline")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 torch.set_num_threads(args.threads)
 torch.manual_seed(0)
-import cql  # noqa: E402
+from corl_module import import_corl_cql  # noqa: E402
+
+cql = import_corl_cql(args.corl)
 
 state_dim, action_dim, batch = 17, 6, 256
 device = torch.device(args.device)
