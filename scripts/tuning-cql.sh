@@ -39,7 +39,8 @@ runs() {
           corl) flags="" ;;
           d3rlpy) flags="--set policy_lr=0.0001 --set cql_alpha=5 --set lagrange=false" ;;
         esac
-        echo "$id-cql-$variant-s$seed $id $budget --eval-episodes $episodes --seed $seed $flags"
+        # No trailing blank: xargs -L would join the next line to this one.
+        echo "$id-cql-$variant-s$seed $id $budget --eval-episodes $episodes --seed $seed${flags:+ $flags}"
       done
     done
   done

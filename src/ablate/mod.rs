@@ -160,13 +160,36 @@ pub fn run_key(cell: &Cell, seed: u64, preset: &Preset) -> String {
 }
 
 /// Whether `record` is what its cell of `table` runs at `preset` now: its cell still exists and
-/// the settings it ran with give the same [`run_key`].
+/// it was trained under the same [`run_key`].
 pub fn is_current(record: &report::RunRecord, table: &Table, preset: &Preset) -> bool {
     table.cell(&record.row, &record.column).is_some_and(|cell| {
         cell.method == record.method
             && cell.dataset == record.dataset
-            && run_key(cell, record.seed, &record.preset) == run_key(cell, record.seed, preset)
+            && recorded_key(record, cell) == run_key(cell, record.seed, preset)
     })
+}
+
+/// The key `record` was trained under: the one it carries, or for a record from before records
+/// carried it, the key its preset gives now, unless the steps it trained say otherwise (the
+/// budget rule changed CQL's and QDT's CQL stage's steps without changing a preset field).
+pub fn recorded_key(record: &report::RunRecord, cell: &Cell) -> String {
+    if let Some(key) = &record.run_key {
+        return key.clone();
+    }
+    let key = run_key(cell, record.seed, &record.preset);
+    let trained = |config: &serde_json::Value| config["steps"].as_u64().map(|s| s as usize);
+    let result = &record.train_result;
+    let steps = trained(&result["config"]);
+    let stage_steps = trained(&result["cql_stage"]["config"]);
+    let expected = record.preset.schedule(&record.method).steps;
+    let expected_stage = record.preset.cql_stage_schedule().steps;
+    match (steps, stage_steps) {
+        (Some(s), _) if s != expected => format!("{key} (but trained {s} steps)"),
+        (_, Some(s)) if record.method == "qdt" && s != expected_stage => {
+            format!("{key} (but its CQL stage trained {s} steps)")
+        }
+        _ => key,
+    }
 }
 
 #[cfg(test)]
@@ -286,6 +309,7 @@ mod tests {
             best: 0.0,
             wall_seconds: 1.0,
             train_result: serde_json::Value::Null,
+            run_key: None,
         }
     }
 
@@ -330,6 +354,36 @@ mod tests {
         let mut other_method = record_of(&t, "medium", "QT", 1, &quick);
         other_method.method = "dt".into();
         assert!(!is_current(&other_method, &t, &quick));
+    }
+
+    #[test]
+    fn a_record_trained_under_another_budget_is_out_of_date() {
+        let t = table("stitching").unwrap();
+        let quick = preset("quick").unwrap();
+        let cell = t.cell("medium", "CQL").unwrap();
+        // A record carries the key it was trained under.
+        let mut r = record_of(&t, "medium", "CQL", 0, &quick);
+        r.run_key = Some(run_key(cell, 0, &quick));
+        assert!(is_current(&r, &t, &quick));
+        r.run_key = Some(run_key(cell, 0, &quick).replace("30000", "3000"));
+        assert!(!is_current(&r, &t, &quick));
+        // One from before keys were stored, with the same preset fields: its trained steps
+        // decide (a CQL cell that trained QT's 3000 steps predates the budget rule).
+        let mut old = record_of(&t, "medium", "CQL", 0, &quick);
+        old.train_result = serde_json::json!({"config": {"steps": 3000}});
+        assert!(!is_current(&old, &t, &quick));
+        assert!(recorded_key(&old, cell).ends_with("(but trained 3000 steps)"));
+        old.train_result = serde_json::json!({"config": {"steps": 30000}});
+        assert!(is_current(&old, &t, &quick));
+        // QDT: its DT's steps are unchanged, its CQL stage's are not.
+        let mut qdt = record_of(&t, "medium", "QDT", 0, &quick);
+        qdt.train_result = serde_json::json!({"config": {"steps": 3000}, "cql_stage": {"config": {"steps": 3000}}});
+        assert!(!is_current(&qdt, &t, &quick));
+        qdt.train_result["cql_stage"]["config"]["steps"] = serde_json::json!(30000);
+        assert!(is_current(&qdt, &t, &quick));
+        let mut qt = record_of(&t, "medium", "QT", 0, &quick);
+        qt.train_result = serde_json::json!({"config": {"steps": 3000}});
+        assert!(is_current(&qt, &t, &quick));
     }
 
     #[test]

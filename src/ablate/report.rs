@@ -29,6 +29,10 @@ pub struct RunRecord {
     pub wall_seconds: f64,
     /// `train`'s whole `result.json`: configuration, every evaluation (the curve).
     pub train_result: serde_json::Value,
+    /// The [`super::run_key`] the run was trained under (absent in records written before
+    /// records carried it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub run_key: Option<String>,
 }
 
 /// Every run record under `dir` (`*.json`), unreadable files named in the error.
@@ -384,6 +388,7 @@ mod tests {
             best,
             wall_seconds: 60.0,
             train_result: serde_json::Value::Null,
+            run_key: None,
         }
     }
 

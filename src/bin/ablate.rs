@@ -396,7 +396,7 @@ fn run_table(args: &Args, table: &Table, preset: &Preset) -> Result<()> {
             out_of_date.len(),
             moved.display(),
             run.stem(table),
-            plan::run_key(cell, run.seed, &record.preset),
+            plan::recorded_key(record, cell),
             plan::run_key(cell, run.seed, preset),
         );
     }
@@ -578,6 +578,7 @@ fn execute(
             .as_f64()
             .unwrap_or_else(|| start.elapsed().as_secs_f64()),
         train_result,
+        run_key: Some(key.clone()),
     };
     write_atomic(
         &dir.join(format!("{stem}.json")),
