@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 14's GPU checks as one command, for a machine with an NVIDIA GPU and PyTorch that can
+# The GPU checks as one command, for a machine with an NVIDIA GPU and PyTorch that can
 # neither build nor download (the device machines lent to some sessions). Run from the
 # repository root with the kit from scripts/gpu-kit.sh beside it:
 #

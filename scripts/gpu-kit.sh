@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Builds, on this machine, what scripts/gpu-check.sh runs on a GPU machine that can neither
-# build qtbench nor download anything (issue 14): `bench` and the device tests built with a GPU
+# build qtbench nor download anything: `bench` and the device tests built with a GPU
 # backend, the official QT and CORL sources the anchors import, the two pure-Python packages the
 # official QT code needs beside a newer PyTorch (transformers 4.27.4 cut to GPT-2,
 # huggingface_hub 0.13.4) and Debian's Vulkan loader. It all lands in one folder, ignored by

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 13's diagnosis of the quick horizon table's QT collapse at K 80: the table's QT K 80
+# The diagnosis of the quick horizon table's QT collapse at K 80: the table's QT K 80
 # cell (seed 0, walker2d-like medium-replay, quick preset's small network, critic 256 wide,
 # η 0.1) to its first evaluation at step 1500, where the table's three seeds already score
 # 1.7, 1.6 and 1.1, with one part switched at a time. Seed 0 on purpose: each run repeats the
@@ -13,7 +13,7 @@ source scripts/tuning-lib.sh
 jobs=${1:-2}
 bin="${CARGO_TARGET_DIR:-target}/release"
 data=data/quick
-out=results/issue13/k80
+out=results/diagnosis/horizon-k80
 id=walker2d-like-medium-replay-v0
 cargo build --release --bin ablate --bin collect --bin train
 [ -f "$data/$id/manifest.json" ] || "$bin/ablate" horizon --collect-only

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 14's off-host test on a machine without a GPU: agent/tests/devices.rs on Mesa's lavapipe
+# The off-host test on a machine without a GPU: agent/tests/devices.rs on Mesa's lavapipe
 # (a software Vulkan driver) through burn's wgpu backend with WGSL shaders (`--device wgpu:cpu`).
 # On 2 cores a first run needs a ~20 min build of burn's wgpu stack, then the three tests take
 # ~2 min with Debian 12's Mesa 22.3.6 (far longer with 25.0.7 from backports; README,

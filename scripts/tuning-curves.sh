@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 11's learning curves on the tuning seeds 100-102 (no reported table uses them): QT and
+# Learning curves on the tuning seeds 100-102 (no reported table uses them): QT and
 # DT at the small preset to 20k steps, evaluated every 2.5k, on the sparse mazes and the dense
 # medium-replay bodies, with the quick preset's data and evaluation episodes (on the bodies QT
 # also at η 0.1 beside the paper's, since the η table shows the paper's collapsing); then config A
@@ -8,10 +8,10 @@
 #   bash scripts/tuning-curves.sh [JOBS]        (JOBS runs side by side, one thread each; default 2)
 #   bash scripts/tuning-curves.sh --list        (print the runs, run nothing)
 #   ONLY='REGEX' bash scripts/tuning-curves.sh  (only the runs whose name matches, e.g. '.*-s100')
-# Then: ablate curves results/issue11/curves-20k (curves.md and one SVG per dataset).
+# Then: ablate curves results/tuning/curves-20k (curves.md and one SVG per dataset).
 set -euo pipefail
 source "$(dirname "$0")/tuning-lib.sh"
-out=${OUT:-results/issue11/curves-20k}
+out=${OUT:-results/tuning/curves-20k}
 mazes=(maze2d-umaze-v1 maze2d-medium-v1 maze2d-large-v1)
 bodies=(hopper-like-medium-replay-v0 walker2d-like-medium-replay-v0)
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 11: QT's η on the locomotion bodies at the quick preset's own budget, on the tuning
+# QT's η on the locomotion bodies at the quick preset's own budget, on the tuning
 # seeds 100-102 (no reported table uses them). Every run is the quick sparse-reward table's dense
 # medium-replay cell as `ablate` runs it (small network, 3000 steps, evaluated every 1500, 10
 # episodes, QT's critic 3×256), QT at the paper's η (hopper 3, walker2d 2) and at η 0.1 beside
@@ -8,17 +8,17 @@
 #   bash scripts/tuning-quick-eta.sh [JOBS]      (JOBS runs side by side, one thread each; default 2)
 #   bash scripts/tuning-quick-eta.sh --list      (print the runs, run nothing)
 #   ONLY='REGEX' bash scripts/tuning-quick-eta.sh
-# Then: ablate curves results/issue11/quick-eta (curves.md and one SVG per dataset).
+# Then: ablate curves results/tuning/quick-eta (curves.md and one SVG per dataset).
 set -euo pipefail
 source "$(dirname "$0")/tuning-lib.sh"
-out=${OUT:-results/issue11/quick-eta}
+out=${OUT:-results/tuning/quick-eta}
 mazes=()
 bodies=(hopper-like-medium-replay-v0 walker2d-like-medium-replay-v0)
 
 runs() {
   local quick="--steps 3000 --eval-every 1500 --eval-episodes 10" variant id seed flags
   # η 0.1 and DT first: the paper's η at this budget has three walker2d tuning runs already
-  # (results/issue11/walker2d-like-medium-replay-v0-qt-critic256-s10*).
+  # (results/tuning/quick-preset/walker2d-like-medium-replay-v0-qt-critic256-s10*).
   for variant in qt-eta0.1 dt qt; do
     for id in "${bodies[@]}"; do
       for seed in 100 101 102; do

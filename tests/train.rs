@@ -5,7 +5,7 @@
 //! whole pipeline learns at a test's budget (100k transitions, 1500 small-preset steps), and
 //! these are settings where it does. Both were chosen on evaluation returns, so this test only
 //! guards learning and reports nothing. On D4RL's fly-through behaviour data the sparse umaze
-//! does not learn at this budget (seed 0: QT −11.4, DT 0.2; see issue 11), while the dense one
+//! does not learn at this budget (seed 0: QT −11.4, DT 0.2; see the tuning curves), while the dense one
 //! does (QT 27.9 ± 2.0 with the official LR schedule; 20.9 ± 3.2 with the earlier cosine to 0).
 
 use std::path::Path;

@@ -5,7 +5,7 @@
 //! instruction that reads or writes one takes a microcode assist, tens of times slower than the
 //! instruction itself, so a GEMM whose operands hold many of them slows down several-fold. A
 //! config-A QT run on hopper-like medium-replay fell from about 170 to about 30 training steps
-//! a minute after step 6300, with 85 % of its time in the GEMM micro-kernel (issue 11's curves).
+//! a minute after step 6300, with 85 % of its time in the GEMM micro-kernel (the tuning curves, `results/tuning/curves-20k`).
 //! TensorFlow sets the same two flags on its CPU threads for the same reason. Flushing changes
 //! only values that are already below 1.2e-38 and is deterministic, but a run's later steps can
 //! then differ from IEEE arithmetic's in the last digits. Set

@@ -89,7 +89,7 @@ pub struct QtConfig {
     /// keeps burn's Kaiming-uniform one. The official code's HF GPT-2 uses 0.02; qtbench keeps
     /// burn's because at the CPU budget 0.02 learnt less: the end-to-end umaze test's run (dense
     /// umaze, 100k transitions, 1500 steps, η 1, seed 0) ended at 3.5 ± 5.9 with 0.02 and
-    /// 27.9 ± 2.0 with burn's (a documented departure, one seed; see issue 11's notes).
+    /// 27.9 ± 2.0 with burn's (a documented departure, one seed; docs/findings.md).
     #[config(default = 0.0)]
     pub transformer_init_std: f64,
     // --- critics ---

@@ -1,5 +1,5 @@
 """Anchor: the official QT trainer (charleshsc/QT, PyTorch) on a qtbench dataset, probed as
-qtbench's `train` probes its own runs (issue 11).
+qtbench's `train` probes its own runs.
 
 Windows are built as the official experiment.py's get_batch builds them (state normalisation,
 RTG scale 1000, K 10, padding on the left), at qtbench's small preset: H 64, 2 blocks, 1 head,

@@ -62,7 +62,7 @@ pub struct Schedule {
 
 /// The preset called `name`.
 ///
-/// `quick` was chosen on tuning seeds 100–102 (issue 11's curves, small preset): on
+/// `quick` was chosen on tuning seeds 100–102 (`results/tuning/`, small preset): on
 /// maze2d-medium QT led DT by 33.6 to 10.5 at 3000 steps and by 34.9 to 11.3 at 5000, so 3000
 /// steps keep the ordering at 60 % of the cost; maze returns are bimodal (462–580 or 0), so
 /// 50 evaluation episodes per maze; 200k transitions per maze (every maze's data still

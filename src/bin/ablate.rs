@@ -86,7 +86,7 @@ fn main() -> Result<()> {
         "list" => list(&args.results, args.table.as_deref(), &preset),
         "curves" => {
             let dir = args.table.as_deref().ok_or_else(|| {
-                anyhow!("`ablate curves` needs a directory of `train` runs (e.g. results/issue11)")
+                anyhow!("`ablate curves` needs a directory of `train` runs (e.g. results/tuning/quick-preset)")
             })?;
             write_curves(Path::new(dir))
         }
