@@ -258,114 +258,138 @@ pub fn csv(table: &Table, preset: &Preset, records: &[RunRecord]) -> String {
     out
 }
 
-/// The picture: one group of bars per row, one bar per column (our last evaluation, mean with
-/// a standard-error bar), the paper's number as a black tick over each bar.
+/// One bar per (row, column): a mean and, for qtbench's panel, its standard error.
+type Bars<'a> = dyn Fn(&str, &str) -> Option<(f64, Option<f64>)> + 'a;
+
+/// The picture: qtbench's scores (last evaluation ± s.e.) on their own scale above the paper's
+/// numbers on theirs, rows aligned, the legend above both panels and clear of the data.
 pub fn svg(table: &Table, preset: &Preset, records: &[RunRecord]) -> Result<String, String> {
     use plotters::prelude::*;
 
-    let columns = table.columns.len();
     let groups = table.rows.len();
-    let mut values: Vec<f64> = vec![0.0];
-    for row in &table.rows {
-        for column in &table.columns {
-            if let Some(s) = cell_stats(records, row, column) {
-                values.push(s.last_mean + s.last_stderr);
-                values.push(s.last_mean - s.last_stderr);
-            }
-            if let Some(p) = table.cell(row, column).and_then(|c| c.paper) {
-                values.push(p);
-            }
-        }
-    }
-    let top = values.iter().cloned().fold(f64::NEG_INFINITY, f64::max) * 1.1 + 1.0;
-    let bottom = values
-        .iter()
-        .cloned()
-        .fold(f64::INFINITY, f64::min)
-        .min(0.0)
-        * 1.1;
-    let width = (120 + groups * (columns * 22 + 30)).max(640) as u32;
+    let width = (120 + groups * (table.columns.len() * 22 + 30)).max(640) as u32;
     let mut svg = String::new();
     {
-        let root = SVGBackend::with_string(&mut svg, (width, 480)).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, (width, 760)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| e.to_string())?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(
-                format!(
-                    "{} — preset {}, last evaluation ± s.e.; ticks: paper",
-                    table.title, preset.name
-                ),
+        let (header, panels) = root.split_vertically(56);
+        header
+            .draw(&Text::new(
+                format!("{} — preset {}", table.title, preset.name),
+                (10, 6),
                 ("sans-serif", 16),
-            )
-            .margin(10)
-            .x_label_area_size(90)
-            .y_label_area_size(50)
-            .build_cartesian_2d(0.0..groups as f64, bottom..top)
-            .map_err(|e| e.to_string())?;
-        let rows = table.rows.clone();
-        chart
-            .configure_mesh()
-            .disable_x_mesh()
-            .x_labels(groups * 2 + 1)
-            .x_label_formatter(&|x| {
-                let i = x.floor() as usize;
-                if (x - i as f64 - 0.5).abs() < 1e-6 && i < rows.len() {
-                    rows[i].clone()
-                } else {
-                    String::new()
-                }
-            })
-            .y_desc("normalised score")
-            .draw()
-            .map_err(|e| e.to_string())?;
-        let bar = 0.8 / columns as f64;
-        for (g, row) in table.rows.iter().enumerate() {
-            for (c, column) in table.columns.iter().enumerate() {
-                let x0 = g as f64 + 0.1 + c as f64 * bar;
-                let x1 = x0 + bar * 0.9;
-                let colour = Palette99::pick(c).to_rgba();
-                if let Some(s) = cell_stats(records, row, column) {
-                    chart
-                        .draw_series(std::iter::once(Rectangle::new(
-                            [(x0, 0.0), (x1, s.last_mean)],
-                            colour.filled(),
-                        )))
-                        .map_err(|e| e.to_string())?;
-                    let mid = (x0 + x1) / 2.0;
-                    chart
-                        .draw_series(std::iter::once(PathElement::new(
-                            vec![
-                                (mid, s.last_mean - s.last_stderr),
-                                (mid, s.last_mean + s.last_stderr),
-                            ],
-                            BLACK.stroke_width(1),
-                        )))
-                        .map_err(|e| e.to_string())?;
-                }
-                if let Some(p) = table.cell(row, column).and_then(|c| c.paper) {
-                    chart
-                        .draw_series(std::iter::once(PathElement::new(
-                            vec![(x0, p), (x1, p)],
-                            BLACK.stroke_width(3),
-                        )))
-                        .map_err(|e| e.to_string())?;
-                }
-            }
-        }
-        // The legend: one swatch per column.
-        for (c, column) in table.columns.iter().enumerate() {
-            let x = 70 + c as i32 * 110;
-            root.draw(&Rectangle::new(
-                [(x, 30), (x + 14, 44)],
-                Palette99::pick(c).to_rgba().filled(),
             ))
             .map_err(|e| e.to_string())?;
-            root.draw(&Text::new(column.clone(), (x + 18, 31), ("sans-serif", 13)))
+        for (c, column) in table.columns.iter().enumerate() {
+            let x = 60 + c as i32 * 110;
+            header
+                .draw(&Rectangle::new(
+                    [(x, 32), (x + 14, 46)],
+                    Palette99::pick(c).to_rgba().filled(),
+                ))
+                .map_err(|e| e.to_string())?;
+            header
+                .draw(&Text::new(column.clone(), (x + 18, 33), ("sans-serif", 13)))
                 .map_err(|e| e.to_string())?;
         }
+        let (ours, paper) = panels.split_vertically(360);
+        let measured = |row: &str, column: &str| {
+            cell_stats(records, row, column).map(|s| (s.last_mean, Some(s.last_stderr)))
+        };
+        let published = |row: &str, column: &str| {
+            table
+                .cell(row, column)
+                .and_then(|c| c.paper)
+                .map(|p| (p, None))
+        };
+        draw_panel(
+            &ours,
+            table,
+            "qtbench: last evaluation, mean ± s.e. over seeds",
+            &measured,
+        )?;
+        draw_panel(
+            &paper,
+            table,
+            "the paper (D4RL; its own scale: only orderings compare)",
+            &published,
+        )?;
         root.present().map_err(|e| e.to_string())?;
     }
     Ok(svg)
+}
+
+/// One panel of grouped bars, its y-axis fitted to its own bars.
+fn draw_panel<DB: plotters::prelude::DrawingBackend>(
+    area: &plotters::prelude::DrawingArea<DB, plotters::coord::Shift>,
+    table: &Table,
+    caption: &str,
+    bars: &Bars,
+) -> Result<(), String> {
+    use plotters::prelude::*;
+
+    let (groups, columns) = (table.rows.len(), table.columns.len());
+    let mut values: Vec<f64> = vec![0.0];
+    for row in &table.rows {
+        for column in &table.columns {
+            if let Some((mean, se)) = bars(row, column) {
+                let se = se.unwrap_or(0.0);
+                values.extend([mean + se, mean - se]);
+            }
+        }
+    }
+    let high = values.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    let low = values.iter().cloned().fold(f64::INFINITY, f64::min);
+    let pad = 0.08 * (high - low).max(1.0);
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", 14))
+        .margin(10)
+        .x_label_area_size(70)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..groups as f64, (low - pad).min(0.0)..high + pad)
+        .map_err(|e| e.to_string())?;
+    let rows = table.rows.clone();
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(groups * 2 + 1)
+        .x_label_formatter(&|x| {
+            let i = x.floor() as usize;
+            if (x - i as f64 - 0.5).abs() < 1e-6 && i < rows.len() {
+                rows[i].clone()
+            } else {
+                String::new()
+            }
+        })
+        .y_desc("normalised score")
+        .draw()
+        .map_err(|e| e.to_string())?;
+    let width = 0.8 / columns as f64;
+    for (g, row) in table.rows.iter().enumerate() {
+        for (c, column) in table.columns.iter().enumerate() {
+            let Some((mean, se)) = bars(row, column) else {
+                continue;
+            };
+            let x0 = g as f64 + 0.1 + c as f64 * width;
+            let x1 = x0 + width * 0.9;
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(x0, 0.0), (x1, mean)],
+                    Palette99::pick(c).to_rgba().filled(),
+                )))
+                .map_err(|e| e.to_string())?;
+            if let Some(se) = se {
+                let mid = (x0 + x1) / 2.0;
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(mid, mean - se), (mid, mean + se)],
+                        BLACK.stroke_width(1),
+                    )))
+                    .map_err(|e| e.to_string())?;
+            }
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
