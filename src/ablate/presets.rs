@@ -155,7 +155,7 @@ impl Preset {
         let percent = 100.0 * self.budget_fraction();
         format!(
             "every method trains {percent:.3}% of its reference budget: QT, DT, BC and QDT's DT {} steps (of the paper's 100k), \
-             CQL and QDT's CQL stage {} steps (of CORL's 1M), each evaluated every {} and {} steps",
+             CQL and QDT's CQL stage {} steps (of CORL's 1M), evaluated every {} and {} steps respectively",
             self.schedule("qt").steps,
             self.schedule("cql").steps,
             self.schedule("qt").eval_every,

@@ -120,8 +120,7 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
         "Preset `{}` ({} network{}, {} maze / {} locomotion evaluation episodes), seeds {:?}. Budget rule: {}. \
          Each cell: normalised score, mean ± standard error over seeds, of the **last** evaluation / of the **best** \
          evaluation (selected on evaluation returns, as the paper reports), then the paper's number (mean of 3 seeds, \
-         D4RL; qtbench's environments are re-creations, so only orderings compare). Bold: the {} best last score. \
-         \"≡ DT\": a QDT cell whose CQL value raised no return-to-go on any seed, so its DT saw DT's batches.\n\n",
+         D4RL; qtbench's environments are re-creations, so only orderings compare). Bold: the {} best last score.{}\n\n",
         preset.name,
         preset.network,
         [
@@ -143,6 +142,11 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
             "column's"
         } else {
             "row's"
+        },
+        if table.cells.iter().any(|c| c.method == "qdt") {
+            " \"≡ DT\": a QDT cell whose CQL value raised no return-to-go on any seed, so its DT saw DT's batches."
+        } else {
+            ""
         }
     ));
     out.push_str(&format!("| | {} |\n", table.columns.join(" | ")));
