@@ -189,6 +189,57 @@ fn cql_learns_umaze_and_qdt_reuses_its_cql_stage() {
     assert!(qdt.is_finite());
 }
 
+/// Every configuration field is checked once, whichever flag set it: `--eta -1` and
+/// `--set eta=-1` are the same error, and so is a CQL field through `--set`.
+#[test]
+fn an_out_of_range_field_is_refused_whether_a_flag_or_an_override_sets_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("umaze");
+    let run = Command::new(env!("CARGO_BIN_EXE_collect"))
+        .args(["maze2d-umaze-v1", "--steps", "3000", "--seed", "1", "--out"])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", stderr(&run));
+    let refused = |extra: &[&str], expected: &str| {
+        let out = tmp.path().join("out");
+        let run = Command::new(env!("CARGO_BIN_EXE_train"))
+            .args(["--steps", "5", "--dataset"])
+            .arg(&data)
+            .arg("--out")
+            .arg(&out)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(!run.status.success(), "{extra:?} was accepted");
+        let text = stderr(&run);
+        assert!(text.contains(expected), "{extra:?}: {text}");
+        assert!(
+            !out.join("log.jsonl").exists(),
+            "{extra:?} trained before refusing"
+        );
+    };
+    let eta = "eta must be a finite non-negative number, got -1";
+    refused(&["--eta", "-1"], eta);
+    refused(&["--set", "eta=-1"], eta);
+    refused(
+        &["--set", "dropout=1.5"],
+        "dropout must be in [0, 1), got 1.5",
+    );
+    refused(
+        &["--micro-batches", "0"],
+        "micro_batches must be between 1 and the batch size",
+    );
+    refused(
+        &["--method", "cql", "--set", "policy_lr=-0.1"],
+        "policy_lr must be a finite positive number, got -0.1",
+    );
+    refused(
+        &["--method", "dt", "--cql-steps", "10"],
+        "--cql-steps sets QDT's CQL stage",
+    );
+}
+
 #[test]
 fn a_device_this_build_lacks_is_refused_with_the_feature_to_enable() {
     let dir = tempfile::tempdir().unwrap();

@@ -95,6 +95,107 @@ pub struct CqlConfig {
 }
 
 impl CqlConfig {
+    /// Every field in its valid range, whichever flag or override set it.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        let checks: [(bool, &str, &str, String); 15] = [
+            (
+                self.hidden >= 1,
+                "hidden",
+                "at least 1",
+                self.hidden.to_string(),
+            ),
+            (
+                self.critic_layers >= 1,
+                "critic_layers",
+                "at least 1",
+                self.critic_layers.to_string(),
+            ),
+            (
+                self.actor_layers >= 1,
+                "actor_layers",
+                "at least 1",
+                self.actor_layers.to_string(),
+            ),
+            (
+                self.batch_size >= 1,
+                "batch_size",
+                "at least 1",
+                self.batch_size.to_string(),
+            ),
+            (
+                (0.0..=1.0).contains(&self.discount),
+                "discount",
+                "in [0, 1]",
+                self.discount.to_string(),
+            ),
+            (
+                positive(self.policy_lr),
+                "policy_lr",
+                "a finite positive number",
+                self.policy_lr.to_string(),
+            ),
+            (
+                positive(self.qf_lr),
+                "qf_lr",
+                "a finite positive number",
+                self.qf_lr.to_string(),
+            ),
+            (
+                positive(self.adam_epsilon),
+                "adam_epsilon",
+                "a finite positive number",
+                self.adam_epsilon.to_string(),
+            ),
+            (
+                self.tau > 0.0 && self.tau <= 1.0,
+                "tau",
+                "in (0, 1]",
+                self.tau.to_string(),
+            ),
+            (
+                self.alpha_multiplier.is_finite() && self.alpha_multiplier >= 0.0,
+                "alpha_multiplier",
+                "a finite non-negative number",
+                self.alpha_multiplier.to_string(),
+            ),
+            (
+                self.n_actions >= 1,
+                "n_actions",
+                "at least 1",
+                self.n_actions.to_string(),
+            ),
+            (
+                positive(self.temperature),
+                "temperature",
+                "a finite positive number",
+                self.temperature.to_string(),
+            ),
+            (
+                self.cql_alpha.is_finite() && self.cql_alpha >= 0.0,
+                "cql_alpha",
+                "a finite non-negative number",
+                self.cql_alpha.to_string(),
+            ),
+            (
+                self.target_action_gap.is_finite(),
+                "target_action_gap",
+                "finite",
+                self.target_action_gap.to_string(),
+            ),
+            (
+                self.steps >= 1,
+                "steps",
+                "at least 1",
+                self.steps.to_string(),
+            ),
+        ];
+        match checks.into_iter().find(|(ok, ..)| !ok) {
+            Some((_, field, rule, value)) => Err(format!("{field} must be {rule}, got {value}")),
+            None => Ok(()),
+        }
+    }
+
     /// CORL's `configs/offline/cql/maze2d/*.yaml`: the Lagrange version, α 10, gap 5.
     pub fn for_maze2d() -> Self {
         Self::new().with_lagrange(true).with_target_action_gap(5.0)

@@ -26,6 +26,20 @@ fn locomotion_target_fractions(body: &str) -> &'static [f32] {
     }
 }
 
+/// The small preset's η on dense-reward locomotion data, and its critic width on the bodies:
+/// what the quick tables train with, chosen on tuning seeds 100–102 at 3000 steps (QT at η 0.1
+/// scored 24.4 ± 5.2 on hopper-like medium-replay against 10.8 ± 9.8 at the paper's η 3, and
+/// 26.5 ± 2.3 on walker2d-like against 7.9 ± 4.2 at η 2; a 3×64 critic over-estimated the
+/// Monte-Carlo return by up to +312 where 3×256 stayed within +16). The paper's Table 9 η,
+/// tuned for 100k steps at paper size, collapse the small policy at this budget.
+pub const SMALL_DENSE_LOCOMOTION_ETA: f64 = 0.1;
+pub const SMALL_LOCOMOTION_CRITIC_HIDDEN: usize = 256;
+
+/// Whether `manifest` is one of the locomotion bodies' datasets (not a maze).
+pub fn is_locomotion(manifest: &Manifest) -> bool {
+    !manifest.env_id.starts_with("maze2d-")
+}
+
 /// η of every delayed-reward (sparse) dataset: the paper's Table 5 sparse QT numbers are the
 /// η = 0.01 column of its Table 10 (walker2d-medium-replay sparse: 78.5 at η 0.01, 8.5 at 2).
 pub const SPARSE_REWARD_ETA: f64 = 0.01;

@@ -201,7 +201,159 @@ pub struct QtConfig {
     pub seed: u64,
 }
 
+/// `Err` naming `field` unless `ok`.
+fn require(ok: bool, field: &str, rule: &str, value: impl std::fmt::Display) -> Result<(), String> {
+    if ok {
+        Ok(())
+    } else {
+        Err(format!("{field} must be {rule}, got {value}"))
+    }
+}
+
 impl QtConfig {
+    /// Every field in its valid range, whichever flag or override set it.
+    pub fn validate(&self) -> Result<(), String> {
+        let finite_non_negative = |v: f64| v.is_finite() && v >= 0.0;
+        let finite_positive = |v: f64| v.is_finite() && v > 0.0;
+        let unit = |v: f64| (0.0..=1.0).contains(&v);
+        require(self.hidden >= 1, "hidden", "at least 1", self.hidden)?;
+        require(self.layers >= 1, "layers", "at least 1", self.layers)?;
+        require(
+            self.heads >= 1 && self.hidden.is_multiple_of(self.heads),
+            "heads",
+            &format!("at least 1 and divide hidden ({})", self.hidden),
+            self.heads,
+        )?;
+        require(self.context >= 2, "context", "at least 2", self.context)?;
+        require(
+            self.max_timestep >= 1,
+            "max_timestep",
+            "at least 1",
+            self.max_timestep,
+        )?;
+        require(
+            (0.0..1.0).contains(&self.dropout),
+            "dropout",
+            "in [0, 1)",
+            self.dropout,
+        )?;
+        require(
+            finite_non_negative(self.transformer_init_std),
+            "transformer_init_std",
+            "a finite non-negative number",
+            self.transformer_init_std,
+        )?;
+        require(
+            self.critic_hidden >= 1,
+            "critic_hidden",
+            "at least 1",
+            self.critic_hidden,
+        )?;
+        require(
+            self.critic_layers >= 1,
+            "critic_layers",
+            "at least 1",
+            self.critic_layers,
+        )?;
+        require(
+            self.batch_size >= 1,
+            "batch_size",
+            "at least 1",
+            self.batch_size,
+        )?;
+        require(
+            (1..=self.batch_size).contains(&self.micro_batches),
+            "micro_batches",
+            &format!("between 1 and the batch size ({})", self.batch_size),
+            self.micro_batches,
+        )?;
+        require(
+            finite_positive(self.learning_rate),
+            "learning_rate",
+            "a finite positive number",
+            self.learning_rate,
+        )?;
+        require(
+            finite_non_negative(self.actor_weight_decay),
+            "actor_weight_decay",
+            "a finite non-negative number",
+            self.actor_weight_decay,
+        )?;
+        require(
+            finite_positive(self.adam_epsilon),
+            "adam_epsilon",
+            "a finite positive number",
+            self.adam_epsilon,
+        )?;
+        require(
+            self.lr_decay_period >= 1,
+            "lr_decay_period",
+            "at least 1",
+            self.lr_decay_period,
+        )?;
+        require(
+            self.lr_decay_every >= 1,
+            "lr_decay_every",
+            "at least 1",
+            self.lr_decay_every,
+        )?;
+        require(
+            finite_positive(self.grad_norm),
+            "grad_norm",
+            "a finite positive number",
+            self.grad_norm,
+        )?;
+        require(self.steps >= 1, "steps", "at least 1", self.steps)?;
+        require(
+            unit(self.discount as f64),
+            "discount",
+            "in [0, 1]",
+            self.discount,
+        )?;
+        require(
+            self.tau > 0.0 && self.tau <= 1.0,
+            "tau",
+            "in (0, 1]",
+            self.tau,
+        )?;
+        require(
+            unit(self.ema_decay),
+            "ema_decay",
+            "in [0, 1]",
+            self.ema_decay,
+        )?;
+        require(
+            self.ema_every >= 1,
+            "ema_every",
+            "at least 1",
+            self.ema_every,
+        )?;
+        require(
+            finite_non_negative(self.state_loss_weight),
+            "state_loss_weight",
+            "a finite non-negative number",
+            self.state_loss_weight,
+        )?;
+        require(
+            finite_non_negative(self.eta),
+            "eta",
+            "a finite non-negative number",
+            self.eta,
+        )?;
+        require(
+            finite_positive(self.rtg_scale as f64),
+            "rtg_scale",
+            "a finite positive number",
+            self.rtg_scale,
+        )?;
+        require(
+            !self.rtg_targets.is_empty() && self.rtg_targets.iter().all(|t| t.is_finite()),
+            "rtg_targets",
+            "a non-empty list of finite numbers",
+            format!("{:?}", self.rtg_targets),
+        )
+    }
+
     /// The paper's defaults with the switches of `method`.
     pub fn for_method(method: Method) -> Self {
         Self::new().with_method(method).normalized()

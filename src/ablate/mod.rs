@@ -1,10 +1,14 @@
-//! `ablate`: the paper's ablation tables as data, the (cell, seed) runs a preset implies, and
-//! their report. The binary (`src/bin/ablate.rs`) collects datasets and trains each run with
-//! the `collect` and `train` binaries, so every cell runs exactly what a user would run.
+//! `ablate`: the paper's ablation tables as data, the (cell, seed) runs a preset implies, their
+//! running ([`cli::run`]: datasets collected and each run trained with the `collect` and `train`
+//! binaries, so every cell runs exactly what a user would run) and their report.
 
+pub mod cli;
 pub mod curves;
+mod listing;
 pub mod presets;
+mod recording;
 pub mod report;
+mod runner;
 pub mod tables;
 
 use std::path::{Path, PathBuf};

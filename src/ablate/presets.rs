@@ -102,8 +102,9 @@ pub fn preset(name: &str) -> Result<Preset, String> {
             seeds: vec![0, 1, 2],
             maze_transitions: Some(200_000),
             locomotion_transitions: None,
-            locomotion_critic_hidden: Some(256),
-            dense_locomotion_eta: Some(0.1),
+            // train's small preset on the bodies: one source for both.
+            locomotion_critic_hidden: Some(qtbench_agent::presets::SMALL_LOCOMOTION_CRITIC_HIDDEN),
+            dense_locomotion_eta: Some(qtbench_agent::presets::SMALL_DENSE_LOCOMOTION_ETA),
         }),
         "paper" => Ok(Preset {
             name: "paper".into(),
@@ -152,7 +153,8 @@ impl Preset {
 
     /// The rule and each method's steps, in one sentence for reports and `ablate list`.
     pub fn budget_description(&self) -> String {
-        let percent = 100.0 * self.budget_fraction();
+        let percent = format!("{:.3}", 100.0 * self.budget_fraction());
+        let percent = percent.trim_end_matches('0').trim_end_matches('.');
         format!(
             "every method trains {percent:.3}% of its reference budget: QT, DT, BC and QDT's DT {} steps (of the paper's 100k), \
              CQL and QDT's CQL stage {} steps (of CORL's 1M), evaluated every {} and {} steps respectively",
@@ -161,7 +163,6 @@ impl Preset {
             self.schedule("qt").eval_every,
             self.schedule("cql").eval_every,
         )
-        .replace(".000%", "%")
     }
 
     pub fn is_maze(dataset: &str) -> bool {

@@ -1,0 +1,166 @@
+//! `ablate`'s command line: one subcommand per table (which runs it) beside `list`, `report`
+//! and `curves`, and the options they share.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, Result};
+use clap::{Args as ClapArgs, Parser, Subcommand};
+use qtbench_agent::DeviceChoice;
+
+use crate::ablate::{self as plan, listing, recording, runner, TABLE_NAMES};
+
+/// Run one of the paper's ablation tables (or `list` them, or `report` one, or plot the
+/// learning `curves` of a directory of `train` runs).
+///
+/// `ablate stitching` collects the datasets the table needs (under <data>/<preset>/), trains
+/// and evaluates every (cell, seed) with `train` (resumable: a rerun skips finished runs and
+/// resumes a half-done one from its checkpoint), writes one JSON file per finished run under
+/// <results>/<table>/<preset>/, then the report (report.md, report.csv, report.svg) beside
+/// them. Every method trains the same fraction of its reference budget (`list` prints each
+/// method's steps). A preset with `--set` overrides writes its own directory
+/// (<preset>+<field>=<value>); records a preset or cell no longer matches move to superseded/
+/// and run again.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about)]
+pub struct Args {
+    #[command(subcommand)]
+    pub command: Action,
+    #[command(flatten)]
+    pub options: Options,
+}
+
+/// What `ablate` does.
+#[derive(Debug, Clone, Subcommand)]
+pub enum Action {
+    /// Table 4: stitching on maze2d open, umaze, medium, large, sparse and dense (CQL, DT, QDT, QT).
+    Stitching,
+    /// Table 5: delayed against dense reward on the bodies' medium and medium-replay data.
+    SparseReward,
+    /// Table 3: BC or the conditional transformer policy with and without each Q component.
+    Components,
+    /// Table 10: η 0.01 … 3 on walker2d-like medium-replay, dense and delayed.
+    Eta,
+    /// Figure 3: context length K 10, 20, 40, 80 for DT and QT.
+    Horizon,
+    /// Table 13: fixed returns-to-go against inference with Q.
+    Rtg,
+    /// The tables (or one), their cells, runs, each method's steps and estimated time.
+    List {
+        /// Only this table.
+        table: Option<String>,
+    },
+    /// Rewrite a table's report (report.md, .csv, .svg) from its finished runs.
+    Report {
+        /// The table.
+        table: String,
+    },
+    /// Plot learning curves: DIR/curves.md and DIR/curves-<dataset>.svg from every `train` run
+    /// under DIR (a directory with a result.json), the seeds of a variant
+    /// (`<dataset>-<variant>-s<seed>`) grouped: mean ± standard error against step.
+    Curves {
+        /// A directory of `train` runs (e.g. results/tuning/curves-20k).
+        dir: PathBuf,
+    },
+    /// Anything else: refused with the list of tables.
+    #[command(external_subcommand)]
+    Unknown(Vec<String>),
+}
+
+impl Action {
+    /// The table this action runs, if it runs one.
+    pub fn table(&self) -> Option<&'static str> {
+        let name = match self {
+            Action::Stitching => "stitching",
+            Action::SparseReward => "sparse-reward",
+            Action::Components => "components",
+            Action::Eta => "eta",
+            Action::Horizon => "horizon",
+            Action::Rtg => "rtg",
+            Action::List { .. }
+            | Action::Report { .. }
+            | Action::Curves { .. }
+            | Action::Unknown(_) => return None,
+        };
+        debug_assert!(TABLE_NAMES.contains(&name));
+        Some(name)
+    }
+}
+
+/// The options every subcommand shares (before or after it).
+#[derive(Debug, Clone, ClapArgs)]
+pub struct Options {
+    /// smoke (a table in about a minute, for tests), quick (2 CPU cores) or paper.
+    #[arg(long, default_value = "quick", global = true)]
+    pub preset: String,
+    /// Override a preset field, FIELD=VALUE with VALUE in JSON (e.g. `--set steps=1000`,
+    /// `--set seeds=[0,1]`); the fields are those `list` prints. Repeatable.
+    #[arg(long = "set", value_name = "FIELD=VALUE", global = true)]
+    pub overrides: Vec<String>,
+    /// Run only shard i of N (1-based) of the table's (cell, seed) runs; shards 1..N cover
+    /// every run exactly once, so any scheduler can spread a table.
+    #[arg(long, value_name = "i/N", global = true)]
+    pub shard: Option<String>,
+    /// Runs side by side, each on cores/J threads [default: the core count, one thread each:
+    /// on this 2-core machine two 1-thread runs (QT and DT, 1000 steps on maze2d-medium) took
+    /// 48.6 s and 62.5 s side by side against 74.6 s and 70.7 s one after the other on 2 threads].
+    #[arg(long, global = true)]
+    pub jobs: Option<usize>,
+    /// Collect the datasets the table needs, then stop (before spreading a table over
+    /// shards, which would otherwise race to collect the same dataset).
+    #[arg(long, global = true)]
+    pub collect_only: bool,
+    /// Write one rerun recording of the table: every run's training curves and evaluations
+    /// on a `step` timeline, and its last evaluation's paths (maze2d: over the maze; bodies:
+    /// torso height and pitch on an `env_step` timeline), under
+    /// `<table>/<row>/<column>/s<seed>/…`.
+    #[arg(long, value_name = "FILE.rrd", global = true)]
+    pub record: Option<PathBuf>,
+    /// Where every run computes (`train --device`): cpu, ndarray, cuda[:N], vulkan[:N],
+    /// vulkan:cpu, wgpu[:N] or wgpu:cpu; all but cpu need qtbench built with the cargo feature
+    /// of that name.
+    #[arg(long, default_value = "cpu", global = true)]
+    pub device: DeviceChoice,
+    #[arg(long, default_value = "results", global = true)]
+    pub results: PathBuf,
+    #[arg(long, default_value = "data", global = true)]
+    pub data: PathBuf,
+}
+
+/// Runs what `args` asks for.
+pub fn run(args: &Args) -> Result<()> {
+    let options = &args.options;
+    let preset = plan::preset(&options.preset)
+        .map_err(|e| anyhow!(e))?
+        .with_overrides(&options.overrides)
+        .map_err(|e| anyhow!(e))?;
+    let table_named = |name: &str| plan::table(name).map_err(|e| anyhow!(e));
+    match &args.command {
+        Action::List { table } => listing::list(&options.results, table.as_deref(), &preset),
+        Action::Curves { dir } => listing::write_curves(Path::new(dir)),
+        Action::Unknown(words) => {
+            let name = words.first().map_or("", String::as_str);
+            Err(anyhow!(
+                "{}; or `list`, `report TABLE` or `curves DIR` (see --help)",
+                plan::table(name).expect_err("not a table's subcommand")
+            ))
+        }
+        Action::Report { table } => {
+            let table = table_named(table)?;
+            runner::write_report(&options.results, &table, &preset)?;
+            recording::record(options, &table, &preset)
+        }
+        action => {
+            let table = table_named(action.table().expect("a table's action"))?;
+            if !options.collect_only {
+                // A device this build or machine cannot open fails here, not in every run.
+                options.device.device().map_err(|e| anyhow!(e))?;
+            }
+            runner::run_table(options, &table, &preset)?;
+            if options.collect_only {
+                return Ok(());
+            }
+            runner::write_report(&options.results, &table, &preset)?;
+            recording::record(options, &table, &preset)
+        }
+    }
+}

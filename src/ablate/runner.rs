@@ -1,0 +1,419 @@
+//! Running a table: its datasets collected, each (cell, seed) trained by `train` as a user
+//! would run it, records written atomically, out-of-date ones superseded, the report written.
+
+use std::collections::VecDeque;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use qtbench_agent::DeviceChoice;
+use qtbench_datasets::format::write_atomic;
+
+use crate::ablate::cli::Options;
+use crate::ablate::report::{self, RunRecord};
+use crate::ablate::{self as plan, Preset, Run, Table};
+
+/// A sibling binary of this one (`collect`, `train`). Under `cargo run --bin ablate`, which
+/// builds only this binary, the siblings are built on first use with the same cargo, profile
+/// and target directory.
+pub(crate) fn sibling(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe()?;
+    let path = exe.with_file_name(format!("{name}{}", std::env::consts::EXE_SUFFIX));
+    if path.exists() {
+        return Ok(path);
+    }
+    let Ok(cargo) = std::env::var("CARGO") else {
+        bail!(
+            "{} not found beside {}; build it (cargo build --release --bins)",
+            path.display(),
+            exe.display()
+        );
+    };
+    eprintln!("building collect and train beside ablate");
+    let mut build = Command::new(cargo);
+    build
+        .args(["build", "--bin", "collect", "--bin", "train"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"));
+    if !cfg!(debug_assertions) {
+        build.arg("--release");
+    }
+    let status = build.status().context("running cargo build")?;
+    if !status.success() || !path.exists() {
+        bail!("building {name} failed ({status})");
+    }
+    Ok(path)
+}
+
+/// Collects `dataset` at `preset` unless it is already there; returns its manifest.
+pub(crate) fn ensure_dataset(
+    data: &Path,
+    preset: &Preset,
+    dataset: &str,
+) -> Result<qtbench_datasets::Manifest> {
+    let dir = plan::dataset_dir(data, preset, dataset);
+    if !dir.join("manifest.json").exists() {
+        eprintln!("collecting {dataset} into {}", dir.display());
+        let mut cmd = Command::new(sibling("collect")?);
+        cmd.arg(dataset).arg("--out").arg(&dir);
+        if let Some(n) = preset.transitions(dataset) {
+            cmd.args(["--steps", &n.to_string()]);
+        }
+        let status = cmd.status().context("running collect")?;
+        if !status.success() {
+            bail!("collect {dataset} failed ({status})");
+        }
+    }
+    let loaded = qtbench_datasets::load(&dir)
+        .with_context(|| format!("loading {} (delete it to collect it again)", dir.display()))?;
+    Ok(loaded.manifest)
+}
+
+pub(crate) fn git_revision() -> String {
+    let run = |args: &[&str]| {
+        Command::new("git")
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    match run(&["rev-parse", "HEAD"]) {
+        Some(rev) => {
+            let dirty = run(&["status", "--porcelain", "--untracked-files=no"])
+                .is_some_and(|s| !s.is_empty());
+            if dirty {
+                format!("{rev}-dirty")
+            } else {
+                rev
+            }
+        }
+        None => "unknown".into(),
+    }
+}
+
+/// Steps done so far by the `train` run writing `log`, from its last line.
+pub(crate) fn steps_done(log: &Path) -> Option<u64> {
+    let text = fs::read_to_string(log).ok()?;
+    text.lines().rev().find_map(|line| {
+        let v: serde_json::Value = serde_json::from_str(line).ok()?;
+        v["metrics"]["step"].as_u64().map(|s| s + 1)
+    })
+}
+
+pub(crate) struct Job<'a> {
+    table: &'a Table,
+    preset: &'a Preset,
+    device: DeviceChoice,
+    run: Run,
+    manifest: qtbench_datasets::Manifest,
+    dataset_dir: PathBuf,
+}
+
+pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Result<()> {
+    let dir = plan::table_dir(&args.results, table, preset);
+    let runs_dir = dir.join("runs");
+    fs::create_dir_all(&runs_dir).with_context(|| format!("creating {}", runs_dir.display()))?;
+    let mut runs = plan::plan(table, preset);
+    let total_planned = runs.len();
+    if let Some(shard) = &args.shard {
+        let (i, n) = plan::parse_shard(shard).map_err(|e| anyhow!(e))?;
+        runs = plan::shard(runs, i, n);
+    }
+    let mut pending: Vec<Run> = Vec::new();
+    let mut out_of_date: Vec<(Run, RunRecord)> = Vec::new();
+    for run in &runs {
+        let path = dir.join(format!("{}.json", run.stem(table)));
+        match fs::read(&path)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<RunRecord>(&b).ok())
+        {
+            Some(record) if plan::is_current(&record, table, preset) => {}
+            Some(record) => {
+                out_of_date.push((run.clone(), record));
+                pending.push(run.clone());
+            }
+            None => pending.push(run.clone()),
+        }
+    }
+    eprintln!(
+        "{}: {} runs planned at preset {}, {} in this shard, {} to do",
+        table.name,
+        total_planned,
+        preset.variant_name(),
+        runs.len(),
+        pending.len()
+    );
+    if let Some((run, record)) = out_of_date.first() {
+        let moved = supersede(&dir, table, &out_of_date)?;
+        let cell = &table.cells[run.cell];
+        eprintln!(
+            "{} finished runs were made with settings their cells no longer have; their records \
+             move to {} and they run again (e.g. {}: was `{}`, is `{}`)",
+            out_of_date.len(),
+            moved.display(),
+            run.stem(table),
+            plan::recorded_key(record, cell),
+            plan::run_key(cell, run.seed, preset),
+        );
+    }
+    // Datasets first (collection is itself parallel), in the table's order.
+    let mut manifests = std::collections::HashMap::new();
+    for run in &pending {
+        let dataset = &table.cells[run.cell].dataset;
+        if !manifests.contains_key(dataset) {
+            manifests.insert(
+                dataset.clone(),
+                ensure_dataset(&args.data, preset, dataset)?,
+            );
+        }
+    }
+    if args.collect_only {
+        for dataset in table.datasets() {
+            if !manifests.contains_key(&dataset) {
+                ensure_dataset(&args.data, preset, &dataset)?;
+            }
+        }
+        return Ok(());
+    }
+    let jobs: VecDeque<Job> = pending
+        .into_iter()
+        .map(|run| {
+            let dataset = &table.cells[run.cell].dataset;
+            Job {
+                table,
+                preset,
+                device: args.device,
+                manifest: manifests[dataset].clone(),
+                dataset_dir: plan::dataset_dir(&args.data, preset, dataset),
+                run,
+            }
+        })
+        .collect();
+    let count = jobs.len();
+    let queue = Mutex::new(jobs);
+    let bars = MultiProgress::new();
+    let overall = bars.add(ProgressBar::new(count as u64));
+    overall.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} runs, eta {eta} {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    overall.set_prefix(format!("{} ({})", table.name, preset.name));
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let jobs = args.jobs.unwrap_or(cores).max(1);
+    let threads = (cores / jobs).max(1);
+    let revision = git_revision();
+    let cache = args.results.join("cache");
+    let failures = Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            scope.spawn(|| loop {
+                let Some(job) = queue.lock().expect("queue").pop_front() else {
+                    break;
+                };
+                let stem = job.run.stem(job.table);
+                let steps = job
+                    .preset
+                    .schedule(&job.table.cells[job.run.cell].method)
+                    .steps;
+                let bar = bars.insert_before(&overall, ProgressBar::new(steps as u64));
+                bar.set_style(
+                    ProgressStyle::with_template("  {prefix:40} [{bar:20}] {pos}/{len} {per_sec}")
+                        .expect("valid template")
+                        .progress_chars("=> "),
+                );
+                bar.set_prefix(stem.clone());
+                let result = execute(&job, &dir, &runs_dir, &cache, threads, &revision, &bar);
+                bar.finish_and_clear();
+                bars.remove(&bar);
+                match result {
+                    Ok(score) => overall.set_message(format!("{stem}: last {score:.1}")),
+                    Err(e) => failures
+                        .lock()
+                        .expect("failures")
+                        .push(format!("{stem}: {e:#}")),
+                }
+                overall.inc(1);
+            });
+        }
+    });
+    overall.finish();
+    let failures = failures.into_inner().expect("failures");
+    if !failures.is_empty() {
+        bail!(
+            "{} runs failed (their logs are under {}):\n{}",
+            failures.len(),
+            runs_dir.display(),
+            failures.join("\n")
+        );
+    }
+    Ok(())
+}
+
+/// Trains one (cell, seed) with `train` and writes its record; returns its last score.
+pub(crate) fn execute(
+    job: &Job,
+    dir: &Path,
+    runs_dir: &Path,
+    cache: &Path,
+    threads: usize,
+    revision: &str,
+    bar: &ProgressBar,
+) -> Result<f64> {
+    let cell = &job.table.cells[job.run.cell];
+    let stem = job.run.stem(job.table);
+    let out = runs_dir.join(&stem);
+    // A half-done run of other settings cannot resume (train refuses its checkpoint): start it
+    // over. A working directory without a key predates keys; train checks its checkpoint.
+    let key = plan::run_key(cell, job.run.seed, job.preset);
+    let key_path = out.join("run-key.txt");
+    if fs::read_to_string(&key_path).is_ok_and(|k| k != key) {
+        fs::remove_dir_all(&out)
+            .with_context(|| format!("clearing {} (other settings)", out.display()))?;
+    }
+    fs::create_dir_all(&out)?;
+    write_atomic(&key_path, key.as_bytes())?;
+    let args = plan::train_args(
+        cell,
+        job.run.seed,
+        job.preset,
+        &job.dataset_dir,
+        &out,
+        cache,
+        job.manifest.reference_scores.expert,
+    );
+    let mut args = args;
+    if job.device != DeviceChoice::Cpu {
+        args.extend(["--device".to_string(), job.device.to_string()]);
+    }
+    let log = fs::File::create(out.join("train.log"))?;
+    let start = Instant::now();
+    let mut child = Command::new(sibling("train")?)
+        .args(&args)
+        .env("RAYON_NUM_THREADS", threads.to_string())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .stdin(Stdio::null())
+        .spawn()
+        .context("starting train")?;
+    let status = loop {
+        if let Some(status) = child.try_wait()? {
+            break status;
+        }
+        if let Some(done) = steps_done(&out.join("log.jsonl")) {
+            bar.set_position(done.min(bar.length().unwrap_or(done)));
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    };
+    if !status.success() {
+        let log = fs::read_to_string(out.join("train.log")).unwrap_or_default();
+        let tail: Vec<&str> = log.lines().rev().take(5).collect();
+        bail!(
+            "train {} failed ({status}): {}",
+            args.join(" "),
+            tail.into_iter().rev().collect::<Vec<_>>().join(" | ")
+        );
+    }
+    let train_result: serde_json::Value =
+        serde_json::from_slice(&fs::read(out.join("result.json"))?)?;
+    let score = |key: &str| {
+        train_result["summary"][key][1]["mean_normalized"]
+            .as_f64()
+            .ok_or_else(|| anyhow!("train's result.json has no {key} evaluation"))
+    };
+    let record = RunRecord {
+        table: job.table.name.to_string(),
+        row: cell.row.clone(),
+        column: cell.column.clone(),
+        method: cell.method.clone(),
+        dataset: cell.dataset.clone(),
+        dataset_sha256: job.manifest.sha256.clone(),
+        seed: job.run.seed,
+        preset: job.preset.clone(),
+        git_revision: revision.to_string(),
+        last: score("last")?,
+        best: score("best")?,
+        // Training and evaluation of this process (a resumed run counts only its own part).
+        wall_seconds: train_result["summary"]["train_seconds"]
+            .as_f64()
+            .unwrap_or_else(|| start.elapsed().as_secs_f64()),
+        train_result,
+        run_key: Some(key.clone()),
+    };
+    write_atomic(
+        &dir.join(format!("{stem}.json")),
+        &serde_json::to_vec_pretty(&record)?,
+    )?;
+    Ok(record.last)
+}
+
+/// Moves the records of `runs` (finished with other settings) to `<dir>/superseded/`, named
+/// by their git revision, so nothing finished is lost; returns that directory.
+pub(crate) fn supersede(dir: &Path, table: &Table, runs: &[(Run, RunRecord)]) -> Result<PathBuf> {
+    let target = dir.join("superseded");
+    fs::create_dir_all(&target)?;
+    for (run, record) in runs {
+        let stem = run.stem(table);
+        let revision: String = record.git_revision.chars().take(12).collect();
+        let mut path = target.join(format!("{stem}@{revision}.json"));
+        let mut n = 1;
+        while path.exists() {
+            n += 1;
+            path = target.join(format!("{stem}@{revision}-{n}.json"));
+        }
+        let from = dir.join(format!("{stem}.json"));
+        fs::rename(&from, &path)
+            .with_context(|| format!("moving {} to {}", from.display(), path.display()))?;
+    }
+    Ok(target)
+}
+
+/// The records under the table's directory that its cells run now (a record of settings a
+/// cell no longer has is left out and counted).
+pub(crate) fn current_records(
+    dir: &Path,
+    table: &Table,
+    preset: &Preset,
+) -> Result<Vec<RunRecord>> {
+    let mut records = report::read_records(dir).map_err(|e| anyhow!(e))?;
+    let before = records.len();
+    records.retain(|r| plan::is_current(r, table, preset));
+    if records.len() < before {
+        eprintln!(
+            "{}: {} of {} records in {} were made with settings their cells no longer have; \
+             left out (`ablate {}` moves them to superseded/ and reruns them)",
+            table.name,
+            before - records.len(),
+            before,
+            dir.display(),
+            table.name
+        );
+    }
+    Ok(records)
+}
+
+pub(crate) fn write_report(results: &Path, table: &Table, preset: &Preset) -> Result<()> {
+    let dir = plan::table_dir(results, table, preset);
+    let records = current_records(&dir, table, preset)?;
+    fs::create_dir_all(&dir)?;
+    let md = report::markdown(table, preset, &records);
+    write_atomic(&dir.join("report.md"), md.as_bytes())?;
+    write_atomic(
+        &dir.join("report.csv"),
+        report::csv(table, preset, &records).as_bytes(),
+    )?;
+    let svg = report::svg(table, preset, &records).map_err(|e| anyhow!(e))?;
+    write_atomic(&dir.join("report.svg"), svg.as_bytes())?;
+    println!("{md}");
+    println!(
+        "-> {}",
+        ["report.md", "report.csv", "report.svg"]
+            .map(|f| dir.join(f).display().to_string())
+            .join(", ")
+    );
+    Ok(())
+}

@@ -1,0 +1,172 @@
+//! `bench`: throughput benchmarks, each beside a baseline measured in the same run: the
+//! command line ([`Args`], [`run`]), the reference harnesses' driver (`anchors`) and the
+//! measurements (`measure`).
+
+mod anchors;
+mod measure;
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use qtbench_agent::DeviceChoice;
+
+use anchors::Anchors;
+use measure::{bench_envs, bench_eval, bench_train, train_one};
+
+/// Measure qtbench's throughput on this machine.
+///
+/// With `--anchors PYTHON` each measurement is interleaved with the reference implementation's
+/// (scripts/anchors/: the official QT step, CORL's CQL step, Gymnasium / MuJoCo loops), twice,
+/// and only those same-run ratios are printed; without it the figures are absolute.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about)]
+pub struct Args {
+    /// A Python with the anchors' packages (see scripts/anchors/setup.sh).
+    #[arg(long, global = true, value_name = "PYTHON")]
+    pub anchors: Option<PathBuf>,
+    /// Where setup.sh put the QT and CORL checkouts.
+    #[arg(long, global = true, default_value = "~/.cache/qtbench-anchors")]
+    pub anchor_root: String,
+    /// The anchor harnesses (default: this checkout's scripts/anchors, as built); for a
+    /// binary run away from its checkout, e.g. on a GPU machine.
+    #[arg(long, global = true, value_name = "DIR")]
+    pub anchor_scripts: Option<PathBuf>,
+    /// Where PyTorch runs the training anchors (default: bench's device for cpu and cuda[:N]);
+    /// needed for a Vulkan or WebGPU adapter, which PyTorch cannot drive: e.g. cuda:0 for the
+    /// same GPU through CUDA.
+    #[arg(long, global = true, value_name = "TORCH_DEVICE")]
+    pub anchor_device: Option<String>,
+    /// Where `train` and `eval` compute: cpu (burn-flex), ndarray, cuda[:N], vulkan[:N],
+    /// vulkan:cpu, wgpu[:N] or wgpu:cpu; all but cpu need qtbench built with the cargo feature of that name.
+    #[arg(long, global = true, default_value = "cpu")]
+    pub device: DeviceChoice,
+    #[command(subcommand)]
+    pub what: What,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum What {
+    /// Environment steps per second for every maze and locomotion body, through `Env::step`
+    /// with random actions and resets, beside a collision-free point-mass baseline (mazes) and
+    /// Gymnasium MuJoCo anchors measured on this machine (bodies).
+    Envs {
+        /// Steps per measurement.
+        #[arg(long, default_value_t = 1_000_000)]
+        steps: usize,
+        /// Measurements per environment; the best is reported.
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// Measure only the environments whose id contains this text (e.g. `cheetah`, to
+        /// profile one body).
+        #[arg(long)]
+        only: Option<String>,
+    },
+    /// Milliseconds per full QT training step (EMA-policy forward, critic update, actor update,
+    /// target updates) for configs A (d 128, 3 layers, K 20) and B (d 64, 2 layers, K 10),
+    /// batch 64, 1 head, critic width d, and per full CQL step (`cql`: critics + penalty,
+    /// actor, α, targets; CORL's batch 256 and 3×256 networks, state 17, action 6), on 1 and 2
+    /// threads.
+    Train {
+        /// Timed steps per measurement (after 3 warm-up steps).
+        #[arg(long, default_value_t = 20)]
+        steps: usize,
+        /// Thread counts to measure (each in a child process with RAYON_NUM_THREADS set).
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<usize>,
+        /// Configs to measure: a, b (QT benchmark configs), paper (the paper preset: d 256,
+        /// 4 layers, 4 heads, K 20, batch 256; seconds per step on a CPU), cql.
+        #[arg(long, value_delimiter = ',', default_value = "a,b,cql")]
+        configs: Vec<String>,
+        /// Leave glibc's allocator thresholds at their defaults (the baseline of
+        /// `keep_freed_tensor_memory`, which `train` applies).
+        #[arg(long)]
+        malloc_defaults: bool,
+        /// Call the tensor kernels from the main thread, outside rayon's pool (the baseline of
+        /// `on_tensor_threads`, which `train` applies).
+        #[arg(long)]
+        outside_pool: bool,
+    },
+    /// Cost of one evaluation (all episodes × all candidate RTGs stepped together, one batched
+    /// policy and critic pass per env step) beside the same episodes evaluated one at a time,
+    /// with the small preset's network (untrained) on maze2d-umaze.
+    Eval {
+        /// Episodes per evaluation.
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+    },
+    /// One measurement of `train` in this process (used by `train`).
+    #[command(hide = true)]
+    TrainOne {
+        #[arg(long)]
+        config: String,
+        #[arg(long)]
+        steps: usize,
+        #[arg(long)]
+        malloc_defaults: bool,
+        #[arg(long)]
+        outside_pool: bool,
+    },
+}
+
+/// Runs the benchmark `args` asks for.
+pub fn run(args: Args) -> Result<()> {
+    let open = |choice: DeviceChoice| choice.device().map_err(|e| anyhow::anyhow!(e));
+    let anchors = Anchors::new(
+        args.anchors,
+        &args.anchor_root,
+        args.anchor_scripts,
+        args.device,
+        args.anchor_device,
+    )?;
+    match args.what {
+        What::Envs {
+            steps,
+            repeats,
+            only,
+        } => bench_envs(
+            steps,
+            repeats,
+            only.as_deref().unwrap_or(""),
+            anchors.as_ref(),
+        ),
+        What::Train {
+            steps,
+            threads,
+            configs,
+            malloc_defaults,
+            outside_pool,
+        } => {
+            open(args.device)?;
+            bench_train(
+                steps,
+                &threads,
+                &configs,
+                malloc_defaults,
+                outside_pool,
+                args.device,
+                anchors.as_ref(),
+            )
+        }
+        What::Eval { episodes } => {
+            let device = open(args.device)?;
+            qtbench_agent::on_tensor_threads(|| bench_eval(episodes, &device))
+        }
+        What::TrainOne {
+            config,
+            steps,
+            malloc_defaults,
+            outside_pool,
+        } => {
+            if !malloc_defaults {
+                qtbench_agent::keep_freed_tensor_memory();
+            }
+            let device = open(args.device)?;
+            if outside_pool {
+                qtbench_agent::outside_tensor_threads(|| train_one(&config, steps, &device))
+            } else {
+                qtbench_agent::on_tensor_threads(|| train_one(&config, steps, &device))
+            }
+        }
+    }
+}

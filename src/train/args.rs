@@ -1,0 +1,298 @@
+//! `train`'s command line and the configurations it gives: one place where every flag and
+//! `--set` override is turned into a method's configuration.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Result};
+use clap::{Parser, ValueEnum};
+use qtbench_agent::presets::{
+    cql_hyperparameters, is_locomotion, task_hyperparameters, SMALL_DENSE_LOCOMOTION_ETA,
+    SMALL_LOCOMOTION_CRITIC_HIDDEN,
+};
+use qtbench_agent::targets::TargetKind;
+use qtbench_agent::{CqlConfig, DeviceChoice, Method, QtConfig, Selection};
+use qtbench_datasets::Manifest;
+use serde::{de::DeserializeOwned, Serialize};
+
+/// The algorithm a run trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub(crate) enum Algorithm {
+    /// Q-value regularised transformer.
+    Qt,
+    /// Decision Transformer.
+    Dt,
+    /// Behaviour cloning (the transformer without return tokens).
+    Bc,
+    /// Conservative Q-learning (CORL's).
+    Cql,
+    /// Q-learning Decision Transformer: CQL, relabelled returns-to-go, then DT.
+    Qdt,
+}
+
+impl Algorithm {
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            Algorithm::Qt => "qt",
+            Algorithm::Dt => "dt",
+            Algorithm::Bc => "bc",
+            Algorithm::Cql => "cql",
+            Algorithm::Qdt => "qdt",
+        }
+    }
+
+    /// The transformer method that trains the policy (QDT's is DT).
+    pub(crate) fn transformer(self) -> Option<Method> {
+        match self {
+            Algorithm::Qt => Some(Method::Qt),
+            Algorithm::Dt | Algorithm::Qdt => Some(Method::Dt),
+            Algorithm::Bc => Some(Method::Bc),
+            Algorithm::Cql => None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub(crate) enum Preset {
+    /// The paper's network (H 256, 4 layers, 4 heads, K 20, batch 256).
+    Paper,
+    /// CPU-sized: H 64, 2 layers, 1 head, K 10, batch 64.
+    Small,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub(crate) enum Target {
+    NStep,
+    NStepOfficial,
+    OneStep,
+}
+
+/// Train QT (or the DT / BC baselines) on a qtbench dataset, evaluating as it goes.
+///
+/// Writes <out>/log.jsonl (losses and evaluations), <out>/checkpoint/ (resumable) and
+/// <out>/result.json (last and best evaluation, labelled) atomically.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about)]
+pub struct Args {
+    /// Dataset directory written by `collect` (e.g. data/maze2d-umaze-v1).
+    #[arg(long)]
+    pub(crate) dataset: PathBuf,
+    /// Where to compute: cpu (burn-flex), ndarray (the deprecated burn-ndarray, for
+    /// comparison), cuda[:N], vulkan[:N], vulkan:cpu (a software Vulkan such as Mesa's
+    /// lavapipe), wgpu[:N] or wgpu:cpu (WGSL shaders on whichever graphics API wgpu finds).
+    /// All but cpu need qtbench built with the cargo feature of that name. Off the
+    /// host, the policy learns on one batch (no micro-batches) and dropout masks are drawn on
+    /// the device; results are reproducible per device and seed.
+    #[arg(long, default_value = "cpu")]
+    pub(crate) device: DeviceChoice,
+    /// qt, dt, bc, cql or qdt. DT and BC (and QDT's DT) train as the Decision Transformer
+    /// paper does: AdamW lr 1e-4, weight decay 1e-4, grad-norm clip 0.25, linear warm-up over
+    /// 10k steps (a tenth of the run below 100k steps), then a constant rate. QT: the official
+    /// code's Adam (coupled L2 1e-4) at 3e-4 on the official cosine (T_max 500k steps, stepped
+    /// every 1000), grad-norm clip from the paper's Table 9. CQL: CORL's `cql.py` defaults
+    /// (policy lr 3e-5, Q lr 3e-4, τ 5e-3, 10 sampled actions, α 10; maze2d its Lagrange
+    /// version with action gap 5, as CORL's maze2d configs). QDT: a CQL run (cached, see
+    /// --cache-dir), returns-to-go relabelled with its value, then DT.
+    #[arg(long, value_enum, default_value = "qt")]
+    pub(crate) method: Algorithm,
+    /// Network sizes; small on the locomotion bodies: QT's critics 3×256 (as the quick
+    /// tables); CQL small: 3×64 actor and critics, batch 64; CQL paper: CORL's 3×256, batch 256.
+    #[arg(long, value_enum, default_value = "small")]
+    pub(crate) preset: Preset,
+    /// Gradient steps [default: 50000 with --preset paper (CQL: CORL's 1M), 5000 with small].
+    #[arg(long)]
+    pub(crate) steps: Option<usize>,
+    /// QDT: gradient steps of its CQL stage [default: as --steps].
+    #[arg(long)]
+    pub(crate) cql_steps: Option<usize>,
+    /// QDT: evaluate its CQL stage every this many steps [default: --eval-every scaled from
+    /// --steps to --cql-steps], so that a `--method cql` run with the same steps and
+    /// evaluations is the same cached stage.
+    #[arg(long)]
+    pub(crate) cql_eval_every: Option<usize>,
+    /// Where CQL runs live, keyed by dataset sha256, configuration and evaluation settings,
+    /// so `--method cql` and every `--method qdt` of the same (dataset, seed) share one.
+    #[arg(long, default_value = "results/cache")]
+    pub(crate) cache_dir: PathBuf,
+    /// η of the Q term [default: the paper's Table 9 per-task value; 0.01 for delayed-reward
+    /// data, the paper's sparse-reward setting (Table 10); with --preset small on dense
+    /// locomotion data 0.1, the quick tables' (the paper's collapses a small policy there)].
+    #[arg(long)]
+    pub(crate) eta: Option<f64>,
+    /// Global gradient-norm clip [default: QT Table 9 per task; DT and BC 0.25].
+    #[arg(long)]
+    pub(crate) grad_norm: Option<f64>,
+    #[arg(long)]
+    pub(crate) batch_size: Option<usize>,
+    #[arg(long)]
+    pub(crate) context: Option<usize>,
+    /// Slices of each batch the policy update runs on, each with its own autodiff graph, side
+    /// by side on several threads (the batch's gradient up to summation order; results do
+    /// not depend on the thread count, but do on this number) [default: 2].
+    #[arg(long)]
+    pub(crate) micro_batches: Option<usize>,
+    #[arg(long, value_enum, default_value = "n-step")]
+    pub(crate) target: Target,
+    /// Weight of the next-state prediction loss from the action tokens (the official QT code
+    /// uses 1; the paper does not mention it).
+    #[arg(long, default_value_t = 0.0)]
+    pub(crate) state_loss_weight: f64,
+    /// Train without the critic's Q term (components ablation).
+    #[arg(long)]
+    pub(crate) no_train_q: bool,
+    /// Do not choose among RTG candidates by Q at inference (components ablation).
+    #[arg(long)]
+    pub(crate) no_infer_q: bool,
+    /// Sample the inference action from softmax(Q) instead of taking the argmax.
+    #[arg(long)]
+    pub(crate) softmax: bool,
+    #[arg(long, default_value_t = 0)]
+    pub(crate) seed: u64,
+    /// Evaluate (and checkpoint) every this many steps [default: steps / 5].
+    #[arg(long)]
+    pub(crate) eval_every: Option<usize>,
+    #[arg(long, default_value_t = 10)]
+    pub(crate) eval_episodes: usize,
+    /// Output directory [default: results/train/<dataset>-<method>-s<seed>].
+    #[arg(long)]
+    pub(crate) out: Option<PathBuf>,
+    /// Start over even if <out>/checkpoint exists (by default a run resumes).
+    #[arg(long)]
+    pub(crate) restart: bool,
+    /// Write training curves and the last evaluation's trajectories to this .rrd file.
+    #[arg(long, value_name = "FILE.rrd")]
+    pub(crate) record: Option<PathBuf>,
+    /// Override any configuration field after every other flag, as FIELD=VALUE with VALUE in
+    /// JSON (e.g. `--set lr_decay=false --set ema_start=200 --set critic_hidden=256`); the
+    /// fields are those `result.json` lists under "config". Repeatable.
+    #[arg(long = "set", value_name = "FIELD=VALUE")]
+    pub(crate) overrides: Vec<String>,
+}
+
+pub(crate) fn config_from(args: &Args, manifest: &Manifest) -> Result<QtConfig> {
+    let method = args
+        .method
+        .transformer()
+        .expect("a transformer method trains a transformer");
+    let mut config = match args.preset {
+        Preset::Paper => QtConfig::for_method(method),
+        Preset::Small => QtConfig::cpu_small(method).with_steps(5_000),
+    };
+    let task = task_hyperparameters(manifest);
+    config = config
+        .with_grad_norm(task.grad_norm)
+        .with_rtg_scale(task.rtg_scale)
+        .with_rtg_targets(task.rtg_targets)
+        .with_delayed_reward(task.delayed_reward)
+        .with_seed(args.seed)
+        .with_eta(task.eta);
+    // The small preset on a body trains as the quick tables do, so `train` alone does not
+    // fall into the paper's η, which collapses a small policy at CPU budgets.
+    if matches!(args.preset, Preset::Small) && is_locomotion(manifest) {
+        config = config.with_critic_hidden(SMALL_LOCOMOTION_CRITIC_HIDDEN);
+        if !task.delayed_reward && method == Method::Qt && args.eta.is_none() {
+            config = config.with_eta(SMALL_DENSE_LOCOMOTION_ETA);
+            eprintln!(
+                "small preset on dense locomotion data: η {SMALL_DENSE_LOCOMOTION_ETA} (the quick \
+                 tables', chosen on tuning seeds), not the paper's {} (--eta sets another)",
+                task.eta
+            );
+        }
+    }
+    if let Some(v) = args.steps {
+        config = config.with_steps(v);
+    }
+    // DT and BC train as the Decision Transformer paper does (after the run length is known:
+    // the warm-up scales with it); the flags below still override.
+    config = config.with_baseline_optimisation();
+    if let Some(v) = args.eta {
+        config = config.with_eta(v);
+    }
+    config = config.with_state_loss_weight(args.state_loss_weight);
+    if let Some(v) = args.grad_norm {
+        config = config.with_grad_norm(v);
+    }
+    if let Some(v) = args.batch_size {
+        config = config.with_batch_size(v);
+    }
+    if let Some(v) = args.context {
+        config = config.with_context(v);
+    }
+    config = config.placed_on_host(args.device.is_host());
+    if let Some(v) = args.micro_batches {
+        config = config.with_micro_batches(v);
+    }
+    let ema_start = 1000.min(config.steps / 10);
+    config = config
+        .with_target(match args.target {
+            Target::NStep => TargetKind::NStep,
+            Target::NStepOfficial => TargetKind::NStepOfficial,
+            Target::OneStep => TargetKind::OneStep,
+        })
+        .with_train_with_q(!args.no_train_q)
+        .with_infer_with_q(!args.no_infer_q)
+        .with_selection(if args.softmax {
+            Selection::Softmax
+        } else {
+            Selection::Argmax
+        })
+        // Short CPU runs cannot wait 1000 steps for the EMA target policy.
+        .with_ema_start(ema_start);
+    let config = apply_overrides(config, &args.overrides)?;
+    // One check of every field, whether a flag (--eta) or an override (--set eta=…) set it.
+    config.validate().map_err(invalid)?;
+    Ok(config.normalized())
+}
+
+/// CQL's configuration: CORL's defaults for the dataset (maze2d: the Lagrange version), the
+/// preset's sizes, then the flags that apply to it. QT-only flags are refused.
+pub(crate) fn cql_config_from(
+    args: &Args,
+    manifest: &Manifest,
+    steps: Option<usize>,
+) -> Result<CqlConfig> {
+    let qt_only = [
+        ("--eta", args.eta.is_some()),
+        ("--grad-norm", args.grad_norm.is_some()),
+        ("--context", args.context.is_some()),
+        ("--micro-batches", args.micro_batches.is_some()),
+        ("--state-loss-weight", args.state_loss_weight != 0.0),
+        ("--no-train-q", args.no_train_q),
+        ("--no-infer-q", args.no_infer_q),
+        ("--softmax", args.softmax),
+    ];
+    if args.method == Algorithm::Cql {
+        if let Some((flag, _)) = qt_only.iter().find(|(_, given)| *given) {
+            bail!("{flag} is a transformer setting; --method cql does not use it");
+        }
+    }
+    let mut config = cql_hyperparameters(manifest).with_seed(args.seed);
+    config = match args.preset {
+        Preset::Paper => config,
+        Preset::Small => config.with_hidden(64).with_batch_size(64).with_steps(5_000),
+    };
+    if let Some(v) = steps {
+        config = config.with_steps(v);
+    }
+    if let Some(v) = args.batch_size {
+        config = config.with_batch_size(v);
+    }
+    // QDT's --set overrides its DT; the CQL stage keeps the dataset's CQL settings.
+    if args.method == Algorithm::Cql {
+        config = apply_overrides(config, &args.overrides)?;
+    }
+    config.validate().map_err(invalid)?;
+    Ok(config)
+}
+
+/// A configuration field out of its range, named as the flags and `--set` name it.
+fn invalid(message: String) -> anyhow::Error {
+    anyhow::anyhow!("invalid configuration: {message} (a flag or `--set FIELD=VALUE` set it)")
+}
+
+/// `train --set`, on the configuration of `--method`.
+pub(crate) fn apply_overrides<C: Serialize + DeserializeOwned>(
+    config: C,
+    overrides: &[String],
+) -> Result<C> {
+    crate::overrides::apply_overrides(config, overrides, "field").map_err(|e| anyhow::anyhow!(e))
+}

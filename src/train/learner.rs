@@ -1,0 +1,399 @@
+//! Each method's trainer, data and evaluation behind the one loop ([`super::driver::drive`]),
+//! and the critic probe's report after each evaluation.
+
+use std::path::Path;
+
+use anyhow::Result;
+use burn::tensor::Device;
+use qtbench_agent::checkpoint;
+use qtbench_agent::presets::task_hyperparameters;
+use qtbench_agent::{
+    evaluate, evaluate_actor, CqlConfig, CqlTrainer, CriticProbe, CriticReport, EvalConfig,
+    EvalResult, Method, QtConfig, QtTrainer, Selection, TransitionSampler, WindowSampler,
+};
+use qtbench_datasets::{Dataset, Manifest};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::driver::RunSummary;
+
+/// Dataset windows the critic report is computed on at every evaluation (the same ones
+/// throughout a run, and for every run on the same dataset).
+pub(crate) const CRITIC_PROBE_WINDOWS: usize = 256;
+pub(crate) const CRITIC_PROBE_SEED: u64 = 0x5EED_C817;
+
+/// What one training step reports: its log record, the progress bar's message and the
+/// recording's scalars.
+pub(crate) struct StepReport {
+    pub(crate) metrics: serde_json::Value,
+    pub(crate) message: String,
+    #[cfg_attr(not(feature = "rerun"), allow(dead_code))]
+    pub(crate) scalars: Vec<(&'static str, f64)>,
+}
+
+/// A diagnostic line after an evaluation (the critic probe).
+pub(crate) struct Diagnostic {
+    pub(crate) line: String,
+    pub(crate) record: serde_json::Value,
+    #[cfg_attr(not(feature = "rerun"), allow(dead_code))]
+    pub(crate) scalars: Vec<(&'static str, f64)>,
+}
+
+/// `value` to `digits` decimals, or "n/a" where the probe has nothing to measure it on (no
+/// terminal-ended window, as on maze2d).
+pub(crate) fn shown(value: f64, digits: usize) -> String {
+    if value.is_finite() {
+        format!("{value:.digits$}")
+    } else {
+        "n/a".to_string()
+    }
+}
+
+/// The critic probe's line, log record and recording scalars.
+pub(crate) fn critic_diagnostic(report: &CriticReport, has_critic: bool) -> Diagnostic {
+    let line = if has_critic {
+        format!(
+            "Q at data {} (MC return {}, over-estimate on terminal-ended {}, corr {}), at policy {}, at zero {}; action RMS gap {}",
+            shown(report.q_data, 1),
+            shown(report.mc_return, 1),
+            shown(report.overestimate_terminal, 1),
+            shown(report.q_mc_correlation, 2),
+            shown(report.q_policy, 1),
+            shown(report.q_zero, 1),
+            shown(report.action_rms_gap, 3)
+        )
+    } else {
+        format!(
+            "action RMS gap to the data {}",
+            shown(report.action_rms_gap, 3)
+        )
+    };
+    let scalars = [
+        ("critic/q_data", report.q_data),
+        ("critic/q_policy", report.q_policy),
+        ("critic/mc_return", report.mc_return),
+        ("critic/action_rms_gap", report.action_rms_gap),
+    ]
+    .into_iter()
+    .filter(|(_, value)| value.is_finite())
+    .collect();
+    Diagnostic {
+        line,
+        record: serde_json::to_value(report).expect("serialisable"),
+        scalars,
+    }
+}
+
+/// One method's trainer, data and evaluation behind the loop every method shares.
+pub(crate) trait Learner {
+    /// Gradient steps done.
+    fn step(&self) -> usize;
+    /// One gradient step on the batch drawn for this step from the run's seed (so a resumed
+    /// run draws the batches the interrupted one would have).
+    fn train_step(&mut self) -> StepReport;
+    /// The evaluation protocol every method shares; `on_step` sees every environment step's
+    /// observations.
+    fn evaluate(&self, on_step: &mut dyn FnMut(usize, &[Vec<f32>])) -> Result<EvalResult>;
+    /// Diagnostics after an evaluation, if the method has any.
+    fn diagnose(&self) -> Option<Diagnostic>;
+    fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()>;
+}
+
+/// The evaluation protocol: episodes, reset seeds and horizon are the same for every method
+/// of a (dataset, seed); the transformer fields only matter to the transformers.
+pub(crate) fn eval_config(
+    manifest: &Manifest,
+    episodes: usize,
+    seed: u64,
+    qt: Option<&QtConfig>,
+) -> EvalConfig {
+    EvalConfig {
+        env_id: manifest.env_id.clone(),
+        episodes,
+        seed: 1_000 + seed * 100,
+        context: qt.map_or(1, |c| c.context),
+        max_timestep: qt.map_or(1, |c| c.max_timestep),
+        rtg_targets: qt.map_or_else(Vec::new, |c| c.rtg_targets.clone()),
+        rtg_scale: qt.map_or(1.0, |c| c.rtg_scale),
+        selection: qt.map_or(Selection::Argmax, |c| c.selection),
+        delayed_reward: qt.is_some_and(|c| c.delayed_reward),
+    }
+}
+
+/// QT, DT, BC and QDT's DT.
+pub(crate) struct TransformerLearner {
+    trainer: QtTrainer,
+    sampler: WindowSampler,
+    probe: CriticProbe,
+    eval: EvalConfig,
+    manifest: Manifest,
+    device: Device,
+}
+
+impl TransformerLearner {
+    pub(crate) fn open(
+        config: &QtConfig,
+        dataset: &Dataset,
+        relabelled: Option<Vec<f32>>,
+        episodes: usize,
+        ckpt_dir: &Path,
+        restart: bool,
+        device: &Device,
+    ) -> Result<(Self, Option<RunSummary>)> {
+        let manifest = dataset.manifest.clone();
+        let device = device.clone();
+        let (s, a) = (manifest.observation_dim, manifest.action_dim);
+        let (trainer, summary) = if ckpt_dir.exists() && !restart {
+            let (trainer, summary) = checkpoint::load(config, s, a, &device, ckpt_dir)?;
+            (trainer, Some(summary))
+        } else {
+            (QtTrainer::new(config.clone(), s, a, &device), None)
+        };
+        let mut sampler = WindowSampler::new(dataset, config.sampler_config(), config.seed);
+        if let Some(rtg) = relabelled {
+            sampler = sampler.with_relabelled_returns(rtg);
+        }
+        let probe = CriticProbe::new(
+            &sampler,
+            config.discount,
+            CRITIC_PROBE_WINDOWS,
+            CRITIC_PROBE_SEED,
+        );
+        let eval = eval_config(&manifest, episodes, config.seed, Some(config));
+        Ok((
+            Self {
+                trainer,
+                sampler,
+                probe,
+                eval,
+                manifest,
+                device,
+            },
+            summary,
+        ))
+    }
+}
+
+impl Learner for TransformerLearner {
+    fn step(&self) -> usize {
+        self.trainer.step
+    }
+
+    fn train_step(&mut self) -> StepReport {
+        let config = &self.trainer.config;
+        self.sampler.reseed(
+            config
+                .seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add(self.trainer.step as u64),
+        );
+        let batch = self.sampler.sample(config.batch_size);
+        let m = self.trainer.train_step(&batch);
+        let mut scalars = vec![
+            ("train/bc_loss", m.bc_loss),
+            ("train/critic_loss", m.critic_loss),
+            ("train/mean_q", m.mean_q),
+        ];
+        if self.trainer.config.state_loss_weight > 0.0 {
+            scalars.push(("train/state_loss", m.state_loss));
+        }
+        StepReport {
+            metrics: serde_json::to_value(m).expect("serialisable"),
+            message: format!(
+                "bc {:.4} critic {:.3} Q {:.2}",
+                m.bc_loss, m.critic_loss, m.mean_q
+            ),
+            scalars,
+        }
+    }
+
+    fn evaluate(&self, on_step: &mut dyn FnMut(usize, &[Vec<f32>])) -> Result<EvalResult> {
+        let (policy, critic) = self.trainer.inference_models();
+        let critic = critic.filter(|_| self.trainer.config.infer_with_q);
+        Ok(evaluate(
+            &policy,
+            critic.as_ref(),
+            self.sampler.normalizer(),
+            &self.manifest.reference_scores,
+            &self.eval,
+            &self.device,
+            on_step,
+        )?)
+    }
+
+    fn diagnose(&self) -> Option<Diagnostic> {
+        let (policy, critic) = self.trainer.inference_models();
+        let report = self.probe.report(&policy, critic.as_ref(), &self.device);
+        Some(critic_diagnostic(&report, critic.is_some()))
+    }
+
+    fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()> {
+        Ok(checkpoint::save(&self.trainer, summary, dir)?)
+    }
+}
+
+/// CQL on single transitions.
+pub(crate) struct CqlLearner {
+    trainer: CqlTrainer,
+    sampler: TransitionSampler,
+    /// The critic probe on the windows QT's small preset probes (each position one state).
+    probe: CriticProbe,
+    eval: EvalConfig,
+    manifest: Manifest,
+    device: Device,
+}
+
+impl CqlLearner {
+    pub(crate) fn open(
+        config: &CqlConfig,
+        dataset: &Dataset,
+        episodes: usize,
+        ckpt_dir: &Path,
+        restart: bool,
+        device: &Device,
+    ) -> Result<(Self, Option<RunSummary>)> {
+        let manifest = dataset.manifest.clone();
+        let device = device.clone();
+        let (s, a) = (manifest.observation_dim, manifest.action_dim);
+        let (trainer, summary) = if ckpt_dir.exists() && !restart {
+            let (trainer, summary) = checkpoint::load_cql(config, s, a, &device, ckpt_dir)?;
+            (trainer, Some(summary))
+        } else {
+            (CqlTrainer::new(config.clone(), s, a, &device), None)
+        };
+        let task = task_hyperparameters(&manifest);
+        let windows = QtConfig::cpu_small(Method::Qt)
+            .with_rtg_scale(task.rtg_scale)
+            .with_delayed_reward(config.delayed_reward)
+            .sampler_config();
+        let probe = CriticProbe::new(
+            &WindowSampler::new(dataset, windows, config.seed),
+            config.discount as f32,
+            CRITIC_PROBE_WINDOWS,
+            CRITIC_PROBE_SEED,
+        );
+        Ok((
+            Self {
+                trainer,
+                sampler: TransitionSampler::new(&dataset.transitions, config.delayed_reward),
+                probe,
+                eval: eval_config(&manifest, episodes, config.seed, None),
+                manifest,
+                device,
+            },
+            summary,
+        ))
+    }
+}
+
+impl Learner for CqlLearner {
+    fn step(&self) -> usize {
+        self.trainer.step
+    }
+
+    fn train_step(&mut self) -> StepReport {
+        let config = &self.trainer.config;
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            config
+                .seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add(self.trainer.step as u64),
+        );
+        let batch = self.sampler.sample(&mut rng, config.batch_size);
+        let m = self.trainer.train_step(&batch);
+        StepReport {
+            metrics: serde_json::to_value(m).expect("serialisable"),
+            message: format!(
+                "Q data {:.2} π(s) {:.2} π(s′) {:.2} rand {:.2} gap {:.2} α {:.3} α′ {:.2}",
+                m.average_qf1,
+                m.cql_q1_current_actions,
+                m.cql_q1_next_actions,
+                m.cql_q1_rand,
+                m.cql_qf1_diff,
+                m.alpha,
+                m.alpha_prime
+            ),
+            scalars: vec![
+                ("train/critic_loss", m.qf1_loss),
+                ("train/mean_q", m.average_qf1),
+                ("train/cql_q1_current_actions", m.cql_q1_current_actions),
+                ("train/cql_q1_next_actions", m.cql_q1_next_actions),
+                ("train/cql_q1_rand", m.cql_q1_rand),
+                ("train/cql_gap", m.cql_qf1_diff),
+                ("train/alpha", m.alpha),
+                ("train/alpha_prime", m.alpha_prime),
+                ("train/policy_loss", m.policy_loss),
+            ],
+        }
+    }
+
+    fn evaluate(&self, on_step: &mut dyn FnMut(usize, &[Vec<f32>])) -> Result<EvalResult> {
+        let (actor, _) = self.trainer.inference_models();
+        Ok(evaluate_actor(
+            &actor,
+            self.sampler.normalizer(),
+            &self.manifest.reference_scores,
+            &self.eval,
+            &self.device,
+            on_step,
+        )?)
+    }
+
+    fn diagnose(&self) -> Option<Diagnostic> {
+        let (actor, critic) = self.trainer.inference_models();
+        let report = self
+            .probe
+            .report_state_policy(&actor, &critic, &self.device);
+        Some(critic_diagnostic(&report, true))
+    }
+
+    fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()> {
+        Ok(checkpoint::save_cql(&self.trainer, summary, dir)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(overestimate: f64) -> CriticReport {
+        CriticReport {
+            positions: 10,
+            q_data: 1.25,
+            q_policy: 2.0,
+            q_zero: 0.5,
+            mc_return: 1.0,
+            overestimate_terminal: overestimate,
+            q_mc_correlation: 0.5,
+            action_rms_gap: 0.125,
+        }
+    }
+
+    #[test]
+    fn the_probe_line_says_n_a_where_a_dataset_cannot_measure_a_field() {
+        // maze2d has no terminal-ended window: the over-estimate there is NaN.
+        let line = critic_diagnostic(&report(f64::NAN), true).line;
+        assert!(
+            line.contains("over-estimate on terminal-ended n/a"),
+            "{line}"
+        );
+        assert!(!line.contains("NaN"), "{line}");
+        assert!(line.starts_with("Q at data 1.2"), "{line}");
+        let line = critic_diagnostic(&report(0.75), true).line;
+        assert!(
+            line.contains("over-estimate on terminal-ended 0.8"),
+            "{line}"
+        );
+        // DT and BC have no critic: only the action gap, and no NaN scalars recorded.
+        let none = CriticReport {
+            q_data: f64::NAN,
+            q_policy: f64::NAN,
+            q_zero: f64::NAN,
+            ..report(f64::NAN)
+        };
+        let diagnostic = critic_diagnostic(&none, false);
+        assert_eq!(diagnostic.line, "action RMS gap to the data 0.125");
+        assert!(diagnostic.scalars.iter().all(|(_, v)| v.is_finite()));
+        assert_eq!(diagnostic.scalars.len(), 2);
+    }
+}
