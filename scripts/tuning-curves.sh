@@ -23,7 +23,7 @@ runs() {
       echo "$id-dt-s$seed $id --method dt --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 50"
     done
     for id in "${bodies[@]}"; do
-      echo "$id-qt-s$seed $id --method qt --eta $(paper_eta "$id") --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 10 --set critic_hidden=256"
+      echo "$id-qt-s$seed $id --method qt --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 10 --set critic_hidden=256"
       echo "$id-qt-eta0.1-s$seed $id --method qt --eta 0.1 --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 10 --set critic_hidden=256"
       echo "$id-dt-s$seed $id --method dt --seed $seed --steps 20000 --eval-every 2500 --eval-episodes 10"
     done
@@ -31,7 +31,7 @@ runs() {
   local a="--set hidden=128 --set layers=3 --context 20 --steps 10000 --eval-every 2500 --seed 100"
   echo "maze2d-medium-v1-qt-configA-s100 maze2d-medium-v1 --method qt $a --set critic_hidden=128 --eval-episodes 50"
   echo "maze2d-medium-v1-dt-configA-s100 maze2d-medium-v1 --method dt $a --eval-episodes 50"
-  echo "hopper-like-medium-replay-v0-qt-configA-s100 hopper-like-medium-replay-v0 --method qt --eta 3 $a --set critic_hidden=256 --eval-episodes 10"
+  echo "hopper-like-medium-replay-v0-qt-configA-s100 hopper-like-medium-replay-v0 --method qt $a --set critic_hidden=256 --eval-episodes 10"
   echo "hopper-like-medium-replay-v0-dt-configA-s100 hopper-like-medium-replay-v0 --method dt $a --eval-episodes 10"
 }
 

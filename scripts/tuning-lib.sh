@@ -11,16 +11,6 @@
 #   mazes, bodies  the datasets the runs train on (collected first if missing)
 #   out          where each run's directory goes (result.json and log.jsonl are what lands)
 
-# The paper's Table 9 η for a dense medium-replay body $1 (train's small preset would take the
-# quick tables' 0.1 instead, so runs at the paper's η name it).
-paper_eta() {
-  case $1 in
-    hopper-like-medium-replay-v0) echo 3 ;;
-    walker2d-like-medium-replay-v0) echo 2 ;;
-    *) echo "no paper η recorded here for $1" >&2; return 1 ;;
-  esac
-}
-
 # Whether a selected run trains on dataset $1 (the second field of its line).
 needs() {
   awk -v id="$1" '$2 == id { found = 1 } END { exit !found }' <<< "$selected"

@@ -24,7 +24,7 @@ runs() {
       for seed in 100 101 102; do
         case $variant in
           qt-eta0.1) flags="--method qt --eta 0.1 --set critic_hidden=256" ;;
-          qt) flags="--method qt --eta $(paper_eta "$id") --set critic_hidden=256" ;;
+          qt) flags="--method qt --set critic_hidden=256" ;;
           dt) flags="--method dt" ;;
         esac
         echo "$id-$variant-s$seed $id $flags --seed $seed $quick"

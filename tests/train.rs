@@ -220,7 +220,7 @@ fn an_out_of_range_field_is_refused_whether_a_flag_or_an_override_sets_it() {
         );
     };
     let eta = "eta must be a finite non-negative number, got -1";
-    refused(&["--eta", "-1"], eta);
+    refused(&["--eta=-1"], eta);
     refused(&["--set", "eta=-1"], eta);
     refused(
         &["--set", "dropout=1.5"],

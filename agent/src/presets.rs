@@ -26,8 +26,9 @@ fn locomotion_target_fractions(body: &str) -> &'static [f32] {
     }
 }
 
-/// The small preset's η on dense-reward locomotion data, and its critic width on the bodies:
-/// what the quick tables train with, chosen on tuning seeds 100–102 at 3000 steps (QT at η 0.1
+/// The quick tables' η on dense-reward locomotion data (`train --preset small` keeps the
+/// paper's and warns) and the small preset's critic width on the bodies, both chosen on tuning
+/// seeds 100–102 at 3000 steps (QT at η 0.1
 /// scored 24.4 ± 5.2 on hopper-like medium-replay against 10.8 ± 9.8 at the paper's η 3, and
 /// 26.5 ± 2.3 on walker2d-like against 7.9 ± 4.2 at η 2; a 3×64 critic over-estimated the
 /// Monte-Carlo return by up to +312 where 3×256 stayed within +16). The paper's Table 9 η,

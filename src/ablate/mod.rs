@@ -163,13 +163,15 @@ pub fn run_key(cell: &Cell, seed: u64, preset: &Preset) -> String {
     )
 }
 
-/// Whether `record` is what its cell of `table` runs at `preset` now: its cell still exists and
-/// it was trained under the same [`run_key`].
+/// Whether `record` is what its cell of `table` runs at `preset` now: its cell still exists, the
+/// preset it records gives the same [`run_key`], and so does what it was trained under.
 pub fn is_current(record: &report::RunRecord, table: &Table, preset: &Preset) -> bool {
     table.cell(&record.row, &record.column).is_some_and(|cell| {
+        let now = run_key(cell, record.seed, preset);
         cell.method == record.method
             && cell.dataset == record.dataset
-            && recorded_key(record, cell) == run_key(cell, record.seed, preset)
+            && run_key(cell, record.seed, &record.preset) == now
+            && recorded_key(record, cell) == now
     })
 }
 
@@ -371,6 +373,11 @@ mod tests {
         assert!(is_current(&r, &t, &quick));
         r.run_key = Some(run_key(cell, 0, &quick).replace("30000", "3000"));
         assert!(!is_current(&r, &t, &quick));
+        // The preset it records must give the same key too.
+        let mut edited = record_of(&t, "medium", "CQL", 0, &quick);
+        edited.run_key = Some(run_key(cell, 0, &quick));
+        edited.preset.steps = 10;
+        assert!(!is_current(&edited, &t, &quick));
         // One from before keys were stored, with the same preset fields: its trained steps
         // decide (a CQL cell that trained QT's 3000 steps predates the budget rule).
         let mut old = record_of(&t, "medium", "CQL", 0, &quick);

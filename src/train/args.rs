@@ -114,8 +114,9 @@ pub struct Args {
     #[arg(long, default_value = "results/cache")]
     pub(crate) cache_dir: PathBuf,
     /// η of the Q term [default: the paper's Table 9 per-task value; 0.01 for delayed-reward
-    /// data, the paper's sparse-reward setting (Table 10); with --preset small on dense
-    /// locomotion data 0.1, the quick tables' (the paper's collapses a small policy there)].
+    /// data, the paper's sparse-reward setting (Table 10)]. With --preset small on dense
+    /// locomotion data the paper's η collapses the policy at CPU budgets; the quick tables
+    /// use 0.1 (train warns).
     #[arg(long)]
     pub(crate) eta: Option<f64>,
     /// Global gradient-norm clip [default: QT Table 9 per task; DT and BC 0.25].
@@ -185,15 +186,16 @@ pub(crate) fn config_from(args: &Args, manifest: &Manifest) -> Result<QtConfig> 
         .with_delayed_reward(task.delayed_reward)
         .with_seed(args.seed)
         .with_eta(task.eta);
-    // The small preset on a body trains as the quick tables do, so `train` alone does not
-    // fall into the paper's η, which collapses a small policy at CPU budgets.
+    // The small preset on a body takes the quick tables' critic width; the paper's η stays the
+    // default (runs named by their η rely on it) but is called out, since it collapses a small
+    // policy at CPU budgets.
     if matches!(args.preset, Preset::Small) && is_locomotion(manifest) {
         config = config.with_critic_hidden(SMALL_LOCOMOTION_CRITIC_HIDDEN);
         if !task.delayed_reward && method == Method::Qt && args.eta.is_none() {
-            config = config.with_eta(SMALL_DENSE_LOCOMOTION_ETA);
             eprintln!(
-                "small preset on dense locomotion data: η {SMALL_DENSE_LOCOMOTION_ETA} (the quick \
-                 tables', chosen on tuning seeds), not the paper's {} (--eta sets another)",
+                "warning: η {} is the paper's Table 9 value, tuned for 100k steps at paper size; \
+                 at CPU budgets it collapses the small policy (docs/findings.md). The quick \
+                 tables train with --eta {SMALL_DENSE_LOCOMOTION_ETA}, chosen on tuning seeds.",
                 task.eta
             );
         }
