@@ -21,6 +21,8 @@
 set -euo pipefail
 source "$(dirname "$0")/tuning-lib.sh"
 out=${OUT:-results/tuning/cql-budget}
+# 30k steps log 3000 training lines (1.5 MB a run); every 100th step's is kept.
+LOG_EVERY=${LOG_EVERY:-100}
 mazes=(maze2d-umaze-v1 maze2d-medium-v1 maze2d-large-v1
   maze2d-umaze-dense-v1 maze2d-medium-dense-v1 maze2d-large-dense-v1)
 bodies=(hopper-like-medium-replay-v0 walker2d-like-medium-replay-v0

@@ -8,6 +8,8 @@
 #   ONLY=REGEX   only the runs whose name matches
 #   BIN=DIR      run the collect, train and ablate binaries in DIR instead of building them
 #                (e.g. a copy, so that rebuilding the checkout mid-sweep changes no run)
+#   LOG_EVERY=N  keep only every N-th step's training line of a finished run's log.jsonl (its
+#                evaluation and critic lines all stay), for long runs whose logs would be MBs
 #   mazes, bodies  the datasets the runs train on (collected first if missing)
 #   out          where each run's directory goes (result.json and log.jsonl are what lands)
 
@@ -53,9 +55,19 @@ tuning_main() {
 # Runs each line of stdin (NAME DATASET TRAIN-FLAGS...) through run_one, $1 side by side;
 # needs bin, data and out set.
 run_lines() {
-  export -f run_one
-  export bin data out
+  export -f run_one thin_log
+  export bin data out LOG_EVERY
   xargs -P "$1" -L 1 bash -c 'run_one "$@"' _
+}
+
+# Keeps the training lines of log $1 whose step + 1 is a multiple of $2, and every other line.
+thin_log() {
+  awk -v every="$2" '
+    /"kind":"train"/ && match($0, /"step":[0-9]+/) {
+      step = substr($0, RSTART + 7, RLENGTH - 7) + 1
+      if (step % every != 0) next
+    }
+    { print }' "$1" > "$1.thin" && mv "$1.thin" "$1"
 }
 
 run_one() {
@@ -76,6 +88,7 @@ run_one() {
   echo "$(date -u +%H:%M:%S) start $name"
   RAYON_NUM_THREADS=1 "$bin/train" --dataset "$data/$id" --out "$out/$name" "$@" \
     > "$out/$name.log" 2>&1 || { echo "FAILED $name (see $out/$name.log)"; return 1; }
+  [ -z "${LOG_EVERY:-}" ] || thin_log "$out/$name/log.jsonl" "$LOG_EVERY"
   rm -rf "$out/$name/checkpoint" "$out/$name.log" "$out/$name.lock"
   echo "$(date -u +%H:%M:%S) done $name"
 }
