@@ -62,6 +62,7 @@ run_lines() {
 
 # Keeps the training lines of log $1 whose step + 1 is a multiple of $2, and every other line.
 thin_log() {
+  [ -f "$1" ] || return 0
   awk -v every="$2" '
     /"kind":"train"/ && match($0, /"step":[0-9]+/) {
       step = substr($0, RSTART + 7, RLENGTH - 7) + 1
