@@ -344,3 +344,93 @@ fn tuning_quick_eta_sh_runs_the_quick_cells_on_tuning_seeds() {
         }
     }
 }
+
+/// The runs each process's stderr says it trained ("trained <stem>: …").
+fn trained(text: &str) -> Vec<String> {
+    text.lines()
+        .filter_map(|l| l.strip_prefix("trained "))
+        .map(|l| l.split(':').next().unwrap().to_string())
+        .collect()
+}
+
+/// What a record says a run learnt: every evaluation of its curve, last and best.
+fn outcome(bytes: &[u8]) -> serde_json::Value {
+    let record: serde_json::Value = serde_json::from_slice(bytes).unwrap();
+    let summary = &record["train_result"]["summary"];
+    serde_json::json!([summary["evaluations"], record["last"], record["best"]])
+}
+
+#[test]
+fn two_processes_on_one_table_train_each_run_once_and_survive_either_dying() {
+    // Two processes started together on empty directories: one collects each dataset while
+    // the other waits for it, each run is trained by exactly one of them, and both exit 0.
+    let tmp = tempfile::tempdir().unwrap();
+    let (results, data) = (tmp.path().join("results"), tmp.path().join("data"));
+    let dir = results.join("stitching/smoke");
+    let first = ablate(&results, &data).spawn_piped();
+    let second = ablate(&results, &data).output().unwrap();
+    let first = first.wait_with_output().unwrap();
+    for out in [&first, &second] {
+        assert!(out.status.success(), "{}", stderr(out));
+    }
+    let mut runs = trained(&stderr(&first));
+    runs.extend(trained(&stderr(&second)));
+    let total = runs.len();
+    runs.sort();
+    runs.dedup();
+    assert_eq!(total, 32, "every run trained exactly once: {runs:?}");
+    assert_eq!(runs.len(), 32);
+    let reference = records(&dir);
+    assert_eq!(reference.len(), 32, "one record per (cell, seed)");
+
+    // One of two killed with SIGKILL mid-table (its `train` too): the survivor takes over the
+    // runs it held, resumes them from their checkpoints, and the table is what one
+    // uninterrupted process makes.
+    let tmp = tempfile::tempdir().unwrap();
+    let (results, other_data) = (tmp.path().join("results"), tmp.path().join("data"));
+    let dir = results.join("stitching/smoke");
+    let mut doomed = ablate(&results, &other_data)
+        .process_group(0)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while records(&dir).len() < 4 {
+        assert!(start.elapsed() < Duration::from_secs(300), "no progress");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let survivor = ablate(&results, &other_data).spawn_piped();
+    std::thread::sleep(Duration::from_millis(1500));
+    let status = Command::new("kill")
+        .args(["-KILL", "--", &format!("-{}", doomed.id())])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    doomed.wait().unwrap();
+    let survivor = survivor.wait_with_output().unwrap();
+    assert!(survivor.status.success(), "{}", stderr(&survivor));
+    let all = records(&dir);
+    assert_eq!(all.len(), 32);
+    for (name, bytes) in &all {
+        assert_eq!(
+            outcome(bytes),
+            outcome(&reference[name]),
+            "{name} differs from the uninterrupted table's"
+        );
+    }
+}
+
+/// `spawn` with stdout and stderr captured, for `wait_with_output`.
+trait SpawnPiped {
+    fn spawn_piped(&mut self) -> std::process::Child;
+}
+
+impl SpawnPiped for Command {
+    fn spawn_piped(&mut self) -> std::process::Child {
+        self.stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    }
+}

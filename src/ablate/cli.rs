@@ -105,10 +105,14 @@ pub struct Options {
     /// 48.6 s and 62.5 s side by side against 74.6 s and 70.7 s one after the other on 2 threads].
     #[arg(long, global = true)]
     pub jobs: Option<usize>,
-    /// Collect the datasets the table needs, then stop (before spreading a table over
-    /// shards, which would otherwise race to collect the same dataset).
+    /// Collect the datasets the table needs, then stop (collection is locked per dataset, so
+    /// shards and concurrent processes may also collect as they go).
     #[arg(long, global = true)]
     pub collect_only: bool,
+    /// Do not wait for runs another `ablate` process on the same results is training: report
+    /// them and finish (by default this process waits, and trains any the other did not finish).
+    #[arg(long, global = true)]
+    pub no_wait: bool,
     /// Write one rerun recording of the table: every run's training curves and evaluations
     /// on a `step` timeline, and its last evaluation's paths (maze2d: over the maze; bodies:
     /// torso height and pitch on an `env_step` timeline), under

@@ -48,6 +48,42 @@ pub(crate) fn sibling(name: &str) -> Result<PathBuf> {
     Ok(path)
 }
 
+/// An OS lock on a file (created if missing), held until dropped. The kernel releases it when
+/// its holder dies, so a killed process leaves no stale claim; `train`'s CQL stage cache locks
+/// the same way.
+pub(crate) struct Claim(#[allow(dead_code)] fs::File);
+
+impl Claim {
+    fn open(path: &Path) -> Result<fs::File> {
+        fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(path)
+            .with_context(|| format!("opening the lock {}", path.display()))
+    }
+
+    /// The lock now, or None while another process holds it.
+    pub(crate) fn try_take(path: &Path) -> Result<Option<Claim>> {
+        let file = Self::open(path)?;
+        match file.try_lock() {
+            Ok(()) => Ok(Some(Claim(file))),
+            Err(fs::TryLockError::WouldBlock) => Ok(None),
+            Err(fs::TryLockError::Error(e)) => {
+                Err(e).with_context(|| format!("locking {}", path.display()))
+            }
+        }
+    }
+
+    /// The lock, once whoever holds it lets go.
+    pub(crate) fn wait(path: &Path) -> Result<Claim> {
+        let file = Self::open(path)?;
+        file.lock()
+            .with_context(|| format!("locking {}", path.display()))?;
+        Ok(Claim(file))
+    }
+}
+
 /// Collects `dataset` at `preset` unless it is already there; returns its manifest.
 pub(crate) fn ensure_dataset(
     data: &Path,
@@ -55,6 +91,20 @@ pub(crate) fn ensure_dataset(
     dataset: &str,
 ) -> Result<qtbench_datasets::Manifest> {
     let dir = plan::dataset_dir(data, preset, dataset);
+    // One process collects a dataset; another waits for it and then loads what it wrote.
+    let parent = dir.parent().expect("a dataset directory has a parent");
+    fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    let lock = parent.join(format!("{dataset}.lock"));
+    let _claim = match Claim::try_take(&lock)? {
+        Some(claim) => claim,
+        None => {
+            eprintln!(
+                "waiting for another process collecting {dataset} into {}",
+                dir.display()
+            );
+            Claim::wait(&lock)?
+        }
+    };
     if !dir.join("manifest.json").exists() {
         eprintln!("collecting {dataset} into {}", dir.display());
         let mut cmd = Command::new(sibling("collect")?);
@@ -67,6 +117,7 @@ pub(crate) fn ensure_dataset(
             bail!("collect {dataset} failed ({status})");
         }
     }
+    // Under the lock no one else is writing it: a dataset that does not load is damaged.
     let loaded = qtbench_datasets::load(&dir)
         .with_context(|| format!("loading {} (delete it to collect it again)", dir.display()))?;
     Ok(loaded.manifest)
@@ -209,38 +260,102 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
     let revision = git_revision();
     let cache = args.results.join("cache");
     let failures = Mutex::new(Vec::new());
-    std::thread::scope(|scope| {
-        for _ in 0..jobs {
-            scope.spawn(|| loop {
-                let Some(job) = queue.lock().expect("queue").pop_front() else {
-                    break;
-                };
-                let stem = job.run.stem(job.table);
-                let steps = job
-                    .preset
-                    .schedule(&job.table.cells[job.run.cell].method)
-                    .steps;
-                let bar = bars.insert_before(&overall, ProgressBar::new(steps as u64));
-                bar.set_style(
-                    ProgressStyle::with_template("  {prefix:40} [{bar:20}] {pos}/{len} {per_sec}")
+    // Each run is claimed before it trains, so two processes on one table (a second terminal,
+    // a job array without --shard) never train one run twice: a run claimed elsewhere waits
+    // for the second pass, which takes each claim once its holder lets go (or dies) and trains
+    // only what the holder did not finish.
+    let elsewhere = Mutex::new(Vec::new());
+    for blocking in [false, true] {
+        if blocking {
+            let waiting = std::mem::take(&mut *elsewhere.lock().expect("elsewhere"));
+            if waiting.is_empty() {
+                break;
+            }
+            let names: Vec<String> = waiting.iter().map(|j: &Job| j.run.stem(table)).collect();
+            if args.no_wait {
+                bars.suspend(|| {
+                    eprintln!(
+                        "{} runs are training in another process (--no-wait): {}",
+                        names.len(),
+                        names.join(", ")
+                    )
+                });
+                overall.inc(names.len() as u64);
+                break;
+            }
+            bars.suspend(|| {
+                eprintln!(
+                    "waiting for {} runs another process is training: {}",
+                    names.len(),
+                    names.join(", ")
+                )
+            });
+            *queue.lock().expect("queue") = waiting.into();
+        }
+        std::thread::scope(|scope| {
+            for _ in 0..jobs {
+                scope.spawn(|| loop {
+                    let Some(job) = queue.lock().expect("queue").pop_front() else {
+                        break;
+                    };
+                    let stem = job.run.stem(job.table);
+                    let claim_path = runs_dir.join(format!("{stem}.claim"));
+                    let claim = if blocking {
+                        Claim::wait(&claim_path).map(Some)
+                    } else {
+                        Claim::try_take(&claim_path)
+                    };
+                    let _claim = match claim {
+                        Ok(Some(claim)) => claim,
+                        Ok(None) => {
+                            elsewhere.lock().expect("elsewhere").push(job);
+                            continue;
+                        }
+                        Err(e) => {
+                            failures
+                                .lock()
+                                .expect("failures")
+                                .push(format!("{stem}: {e:#}"));
+                            overall.inc(1);
+                            continue;
+                        }
+                    };
+                    // Finished by whoever held the claim since this process planned it.
+                    if is_finished(&dir, &job) {
+                        overall.inc(1);
+                        continue;
+                    }
+                    let steps = job
+                        .preset
+                        .schedule(&job.table.cells[job.run.cell].method)
+                        .steps;
+                    let bar = bars.insert_before(&overall, ProgressBar::new(steps as u64));
+                    bar.set_style(
+                        ProgressStyle::with_template(
+                            "  {prefix:40} [{bar:20}] {pos}/{len} {per_sec}",
+                        )
                         .expect("valid template")
                         .progress_chars("=> "),
-                );
-                bar.set_prefix(stem.clone());
-                let result = execute(&job, &dir, &runs_dir, &cache, threads, &revision, &bar);
-                bar.finish_and_clear();
-                bars.remove(&bar);
-                match result {
-                    Ok(score) => overall.set_message(format!("{stem}: last {score:.1}")),
-                    Err(e) => failures
-                        .lock()
-                        .expect("failures")
-                        .push(format!("{stem}: {e:#}")),
-                }
-                overall.inc(1);
-            });
-        }
-    });
+                    );
+                    bar.set_prefix(stem.clone());
+                    let result = execute(&job, &dir, &runs_dir, &cache, threads, &revision, &bar);
+                    bar.finish_and_clear();
+                    bars.remove(&bar);
+                    match result {
+                        Ok(score) => {
+                            bars.suspend(|| eprintln!("trained {stem}: last {score:.1}"));
+                            overall.set_message(format!("{stem}: last {score:.1}"));
+                        }
+                        Err(e) => failures
+                            .lock()
+                            .expect("failures")
+                            .push(format!("{stem}: {e:#}")),
+                    }
+                    overall.inc(1);
+                });
+            }
+        });
+    }
     overall.finish();
     let failures = failures.into_inner().expect("failures");
     if !failures.is_empty() {
@@ -252,6 +367,14 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
         );
     }
     Ok(())
+}
+
+/// Whether `job`'s record exists and is what its cell runs now.
+fn is_finished(dir: &Path, job: &Job) -> bool {
+    fs::read(dir.join(format!("{}.json", job.run.stem(job.table))))
+        .ok()
+        .and_then(|bytes| serde_json::from_slice::<RunRecord>(&bytes).ok())
+        .is_some_and(|record| plan::is_current(&record, job.table, job.preset))
 }
 
 /// Trains one (cell, seed) with `train` and writes its record; returns its last score.
@@ -366,8 +489,13 @@ pub(crate) fn supersede(dir: &Path, table: &Table, runs: &[(Run, RunRecord)]) ->
             path = target.join(format!("{stem}@{revision}-{n}.json"));
         }
         let from = dir.join(format!("{stem}.json"));
-        fs::rename(&from, &path)
-            .with_context(|| format!("moving {} to {}", from.display(), path.display()))?;
+        match fs::rename(&from, &path) {
+            // Another process on this table moved it first.
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            other => {
+                other.with_context(|| format!("moving {} to {}", from.display(), path.display()))?
+            }
+        }
     }
     Ok(target)
 }
