@@ -107,11 +107,12 @@ fn the_smoke_stitching_table_fills_every_cell_and_draws_its_picture() {
 
     // A record made with settings its cell no longer has (here: fewer steps) is out of date:
     // the rerun moves it to superseded/ and runs that cell again, and only that one.
+    // (Sealed again, as a record made at those settings would be: an edit alone reads as damage.)
     let stale = dir.join("umaze--DT-s0.json");
-    let mut record: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(&stale).unwrap()).unwrap();
-    record["preset"]["steps"] = serde_json::json!(10);
-    std::fs::write(&stale, serde_json::to_vec(&record).unwrap()).unwrap();
+    let mut record =
+        qtbench::ablate::report::RunRecord::parse(&std::fs::read(&stale).unwrap(), &stale).unwrap();
+    record.preset.steps = 10;
+    std::fs::write(&stale, serde_json::to_vec(&record.sealed()).unwrap()).unwrap();
     let report = Command::new(env!("CARGO_BIN_EXE_ablate"))
         .args(["report", "stitching", "--preset", "smoke", "--results"])
         .arg(&results)

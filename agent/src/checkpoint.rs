@@ -84,6 +84,7 @@ fn write_dir(
     }
     fs::create_dir_all(&tmp).map_err(io(&tmp))?;
     fill(&tmp)?;
+    write_checksums(&tmp)?;
     let old = dir.with_extension("old");
     if dir.exists() {
         fs::rename(dir, &old).map_err(io(dir))?;
@@ -91,6 +92,58 @@ fn write_dir(
     fs::rename(&tmp, dir).map_err(io(dir))?;
     if old.exists() {
         fs::remove_dir_all(&old).map_err(io(&old))?;
+    }
+    Ok(())
+}
+
+/// The file listing every checkpoint file's sha256.
+pub const CHECKSUMS_FILE: &str = "checksums.json";
+
+/// Lists the sha256 of every file in `dir`, so that a damaged checkpoint is an error that
+/// names the file rather than a run resumed from altered weights.
+fn write_checksums(dir: &Path) -> Result<(), CheckpointError> {
+    let mut sums = std::collections::BTreeMap::new();
+    for entry in fs::read_dir(dir).map_err(io(dir))? {
+        let path = entry.map_err(io(dir))?.path();
+        let bytes = fs::read(&path).map_err(io(&path))?;
+        let name = path
+            .file_name()
+            .expect("a file")
+            .to_string_lossy()
+            .into_owned();
+        sums.insert(name, qtbench_datasets::format::sha256_hex(&bytes));
+    }
+    let path = dir.join(CHECKSUMS_FILE);
+    fs::write(
+        &path,
+        serde_json::to_vec_pretty(&sums).expect("serialisable"),
+    )
+    .map_err(io(&path))
+}
+
+/// Checks every file against `checksums.json` (a checkpoint from before checksums has none and
+/// is taken as it is).
+fn verify_checksums(dir: &Path) -> Result<(), CheckpointError> {
+    let path = dir.join(CHECKSUMS_FILE);
+    if !path.exists() {
+        return Ok(());
+    }
+    let text = fs::read(&path).map_err(io(&path))?;
+    let sums: std::collections::BTreeMap<String, String> =
+        serde_json::from_slice(&text).map_err(|e| format_err(&path, e))?;
+    for (name, expected) in &sums {
+        let file = dir.join(name);
+        let bytes = fs::read(&file)
+            .map_err(|e| format_err(&path, format!("lists {name}, which cannot be read: {e}")))?;
+        if qtbench_datasets::format::sha256_hex(&bytes) != *expected {
+            return Err(format_err(
+                &file,
+                format!(
+                    "does not match its sha256 in {CHECKSUMS_FILE}: the checkpoint is damaged \
+                     (delete it, or pass --restart, to train from the start)"
+                ),
+            ));
+        }
     }
     Ok(())
 }
@@ -187,6 +240,7 @@ pub fn load<E: DeserializeOwned>(
     device: &Device,
     dir: &Path,
 ) -> Result<(QtTrainer, E), CheckpointError> {
+    verify_checksums(dir)?;
     let (step, extra) = read_state(dir, config, state_dim, action_dim)?;
     let mut trainer = QtTrainer::new(config.clone(), state_dim, action_dim, device);
     trainer.policy = load_module(trainer.policy, dir, "policy")?;
@@ -236,6 +290,7 @@ pub fn load_cql<E: DeserializeOwned>(
     device: &Device,
     dir: &Path,
 ) -> Result<(CqlTrainer, E), CheckpointError> {
+    verify_checksums(dir)?;
     let (step, extra) = read_state(dir, config, state_dim, action_dim)?;
     let mut t = CqlTrainer::new(config.clone(), state_dim, action_dim, device);
     t.actor = load_module(t.actor, dir, "actor")?;

@@ -196,6 +196,61 @@ fn checkpoints_round_trip_and_resume_exactly() {
 }
 
 #[test]
+fn a_damaged_checkpoint_is_an_error_naming_the_file_never_a_resume_from_altered_state() {
+    use rand::{Rng, SeedableRng};
+    let device = Device::flex();
+    let config = tiny(Method::Qt, 4);
+    let mut trainer = QtTrainer::new(config.clone(), 3, 2, &device);
+    for b in &batches(2) {
+        trainer.train_step(b);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ckpt");
+    checkpoint::save(&trainer, &"note".to_string(), &path).unwrap();
+    let mut files: Vec<std::path::PathBuf> = std::fs::read_dir(&path)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    assert!(files
+        .iter()
+        .any(|f| f.ends_with(checkpoint::CHECKSUMS_FILE)));
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    for trial in 0..120 {
+        let file = &files[trial % files.len()];
+        let original = std::fs::read(file).unwrap();
+        let mut damaged = original.clone();
+        if trial % 3 == 0 {
+            damaged.truncate(rng.random_range(0..original.len()));
+        } else {
+            let at = rng.random_range(0..original.len());
+            damaged[at] ^= rng.random_range(1..=255u8);
+        }
+        std::fs::write(file, &damaged).unwrap();
+        let name = file.file_name().unwrap().to_string_lossy().into_owned();
+        match checkpoint::load::<String>(&config, 3, 2, &device, &path) {
+            Err(e) => {
+                let text = e.to_string();
+                assert!(
+                    text.contains(&name) || text.contains(checkpoint::CHECKSUMS_FILE),
+                    "trial {trial} ({name}): {text}"
+                );
+            }
+            // Only a change to the list that leaves it the same list (a blank for a blank).
+            Ok(_) => assert!(
+                file.ends_with(checkpoint::CHECKSUMS_FILE)
+                    && serde_json::from_slice::<serde_json::Value>(&damaged).ok()
+                        == serde_json::from_slice::<serde_json::Value>(&original).ok(),
+                "trial {trial}: {name} damaged and loaded"
+            ),
+        }
+        std::fs::write(file, &original).unwrap();
+    }
+    // Undamaged again, it loads.
+    checkpoint::load::<String>(&config, 3, 2, &device, &path).unwrap();
+}
+
+#[test]
 fn training_does_not_depend_on_the_thread_count() {
     // The critic update and the policy's forward pass run side by side on two threads and one
     // after the other on one; the kernels split their work by thread count. Neither may show

@@ -340,3 +340,32 @@ fn data_from_an_older_generator_is_refused_as_stale() {
     saved(other.path(), &sample_transitions(10));
     assert!(load(other.path()).is_ok());
 }
+
+/// Over many random byte flips and truncations of `data.npz` the loader never panics and never
+/// loads: each is an error that names the file. (`manifest.json` carries no seal of its own, so
+/// a flip inside one of its numbers can still load; only its structure is checked.)
+#[test]
+fn random_damage_to_the_data_file_is_always_an_error_naming_it() {
+    use rand::{Rng, SeedableRng};
+    let dir = tempfile::tempdir().unwrap();
+    saved(dir.path(), &sample_transitions(40));
+    let path = dir.path().join(DATA_FILE);
+    let original = fs::read(&path).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    for trial in 0..200 {
+        let mut damaged = original.clone();
+        if trial % 4 == 0 {
+            damaged.truncate(rng.random_range(0..original.len()));
+        } else {
+            let at = rng.random_range(0..original.len());
+            damaged[at] ^= rng.random_range(1..=255u8);
+        }
+        fs::write(&path, &damaged).unwrap();
+        let err = load(dir.path())
+            .err()
+            .unwrap_or_else(|| panic!("trial {trial} loaded"));
+        assert!(err.to_string().contains(DATA_FILE), "trial {trial}: {err}");
+    }
+    fs::write(&path, &original).unwrap();
+    load(dir.path()).unwrap();
+}

@@ -316,6 +316,7 @@ mod tests {
             wall_seconds: 1.0,
             train_result: serde_json::Value::Null,
             run_key: None,
+            sha256: None,
         }
     }
 

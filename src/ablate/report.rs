@@ -11,7 +11,10 @@ use serde::{Deserialize, Serialize};
 use super::{Preset, Table};
 
 /// What `ablate` writes for one finished (cell, seed), atomically, beside the table's others.
+/// Sealed with the sha256 of its own content ([`RunRecord::sealed`]), and no field it does not
+/// know, so a damaged record is an error that names it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RunRecord {
     pub table: String,
     pub row: String,
@@ -33,6 +36,42 @@ pub struct RunRecord {
     /// records carried it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub run_key: Option<String>,
+    /// sha256 of the record's JSON without this field (absent in records written before
+    /// records were sealed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sha256: Option<String>,
+}
+
+impl RunRecord {
+    fn digest(&self) -> String {
+        let unsealed = RunRecord {
+            sha256: None,
+            ..self.clone()
+        };
+        qtbench_datasets::format::sha256_hex(
+            &serde_json::to_vec(&unsealed).expect("a record serialises"),
+        )
+    }
+
+    /// The record with the sha256 of its content.
+    pub fn sealed(self) -> Self {
+        let sha256 = Some(self.digest());
+        RunRecord { sha256, ..self }
+    }
+
+    /// A record from the bytes of `path`: an error naming the file if they do not parse or do
+    /// not match the record's seal.
+    pub fn parse(bytes: &[u8], path: &Path) -> Result<RunRecord, String> {
+        let record: RunRecord =
+            serde_json::from_slice(bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+        match &record.sha256 {
+            Some(sealed) if *sealed != record.digest() => Err(format!(
+                "{}: the record does not match its sha256 (damaged; delete it to run it again)",
+                path.display()
+            )),
+            _ => Ok(record),
+        }
+    }
 }
 
 /// Every run record under `dir` (`*.json`), unreadable files named in the error.
@@ -49,7 +88,7 @@ pub fn read_records(dir: &Path) -> Result<Vec<RunRecord>, String> {
         .iter()
         .map(|p| {
             let bytes = fs::read(p).map_err(|e| format!("{}: {e}", p.display()))?;
-            serde_json::from_slice(&bytes).map_err(|e| format!("{}: {e}", p.display()))
+            RunRecord::parse(&bytes, p)
         })
         .collect()
 }
@@ -417,6 +456,7 @@ mod tests {
             wall_seconds: 60.0,
             train_result: serde_json::Value::Null,
             run_key: None,
+            sha256: None,
         }
     }
 
@@ -519,5 +559,39 @@ mod tests {
         assert!(md.contains("CQL and QDT's CQL stage 30000 steps"), "{md}");
         assert!(md.contains("QT, DT, BC and QDT's DT 3000 steps"), "{md}");
         assert!(md.contains("3% of its reference budget"), "{md}");
+    }
+
+    #[test]
+    fn a_damaged_record_is_an_error_naming_it_never_a_silently_different_record() {
+        use rand::{Rng, SeedableRng};
+        let mut original = record("umaze", "QT", 0, 12.5, 30.25);
+        original.train_result = serde_json::json!({"summary": {"evaluations": [[1500, 3.5]]}});
+        let original = original.sealed();
+        let bytes = serde_json::to_vec_pretty(&original).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("umaze--QT-s0.json");
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for trial in 0..400 {
+            let mut damaged = bytes.clone();
+            if trial % 4 == 0 {
+                damaged.truncate(rng.random_range(0..bytes.len()));
+            } else {
+                let at = rng.random_range(0..bytes.len());
+                damaged[at] ^= rng.random_range(1..=255u8);
+            }
+            fs::write(&path, &damaged).unwrap();
+            match read_records(dir.path()) {
+                Err(e) => assert!(e.contains("umaze--QT-s0.json"), "trial {trial}: {e}"),
+                // A flip that leaves the same content (say, one blank for another) loses nothing.
+                Ok(records) => assert_eq!(records, vec![original.clone()], "trial {trial}"),
+            }
+        }
+        // An unsealed record (written before seals) still reads.
+        let unsealed = RunRecord {
+            sha256: None,
+            ..original.clone()
+        };
+        fs::write(&path, serde_json::to_vec(&unsealed).unwrap()).unwrap();
+        assert_eq!(read_records(dir.path()).unwrap(), vec![unsealed]);
     }
 }

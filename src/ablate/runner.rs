@@ -178,10 +178,18 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
     let mut out_of_date: Vec<(Run, RunRecord)> = Vec::new();
     for run in &runs {
         let path = dir.join(format!("{}.json", run.stem(table)));
-        match fs::read(&path)
-            .ok()
-            .and_then(|b| serde_json::from_slice::<RunRecord>(&b).ok())
-        {
+        let record = match fs::read(&path) {
+            Ok(bytes) => match RunRecord::parse(&bytes, &path) {
+                Ok(record) => Some(record),
+                // Trained again, its replacement written over it.
+                Err(e) => {
+                    eprintln!("warning: {e}; the run trains again");
+                    None
+                }
+            },
+            Err(_) => None,
+        };
+        match record {
             Some(record) if plan::is_current(&record, table, preset) => {}
             Some(record) => {
                 out_of_date.push((run.clone(), record));
@@ -373,7 +381,7 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
 fn is_finished(dir: &Path, job: &Job) -> bool {
     fs::read(dir.join(format!("{}.json", job.run.stem(job.table))))
         .ok()
-        .and_then(|bytes| serde_json::from_slice::<RunRecord>(&bytes).ok())
+        .and_then(|bytes| RunRecord::parse(&bytes, &dir.join(job.run.stem(job.table))).ok())
         .is_some_and(|record| plan::is_current(&record, job.table, job.preset))
 }
 
@@ -466,7 +474,9 @@ pub(crate) fn execute(
             .unwrap_or_else(|| start.elapsed().as_secs_f64()),
         train_result,
         run_key: Some(key.clone()),
-    };
+        sha256: None,
+    }
+    .sealed();
     write_atomic(
         &dir.join(format!("{stem}.json")),
         &serde_json::to_vec_pretty(&record)?,
