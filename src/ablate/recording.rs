@@ -1,13 +1,18 @@
 //! `ablate --record`: one rerun recording of a table's finished runs.
 
+#[cfg(feature = "rerun")]
 use std::fs;
 
 use anyhow::Result;
 
+#[cfg(feature = "rerun")]
+use crate::ablate as plan;
 use crate::ablate::cli::Options;
+#[cfg(feature = "rerun")]
 use crate::ablate::report::RunRecord;
+#[cfg(feature = "rerun")]
 use crate::ablate::runner::current_records;
-use crate::ablate::{self as plan, Preset, Table};
+use crate::ablate::{Preset, Table};
 
 /// An entity-path part: letters, digits, `-` and `_` only.
 pub(crate) fn part(text: &str) -> String {
@@ -25,7 +30,7 @@ pub(crate) fn part(text: &str) -> String {
 #[cfg(not(feature = "rerun"))]
 pub(crate) fn record(args: &Options, _: &Table, _: &Preset) -> Result<()> {
     if args.record.is_some() {
-        bail!("this build has no rerun support; rebuild with the default `rerun` feature");
+        anyhow::bail!("this build has no rerun support; rebuild with the default `rerun` feature");
     }
     let _ = part;
     Ok(())

@@ -120,7 +120,9 @@ pub(crate) fn drive(
     #[cfg(not(feature = "rerun"))]
     {
         if plan.record.is_some() {
-            bail!("this build has no rerun support; rebuild with the default `rerun` feature");
+            anyhow::bail!(
+                "this build has no rerun support; rebuild with the default `rerun` feature"
+            );
         }
     }
 
