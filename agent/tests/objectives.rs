@@ -362,6 +362,7 @@ fn manifest(dataset: &str, delayed: bool, expert: f64) -> Manifest {
         data_file: String::new(),
         sha256: String::new(),
         created_by: "test".into(),
+        manifest_sha256: None,
     }
 }
 

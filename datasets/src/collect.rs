@@ -234,5 +234,6 @@ fn manifest(
         data_file: String::new(),
         sha256: String::new(),
         created_by: format!("qtbench-datasets {}", env!("CARGO_PKG_VERSION")),
+        manifest_sha256: None,
     }
 }

@@ -156,8 +156,11 @@ impl GeneratorInfo {
     }
 }
 
-/// Contents of `manifest.json`.
+/// Contents of `manifest.json`. Sealed with the sha256 of its own content
+/// ([`Manifest::sealed`]) and refusing fields it does not know, so a damaged manifest (a flipped
+/// digit in a reference score would silently rescale every normalised score) is an error.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Manifest {
     pub format_version: u32,
     /// Dataset id, e.g. `maze2d-umaze-v1`.
@@ -182,6 +185,45 @@ pub struct Manifest {
     pub data_file: String,
     pub sha256: String,
     pub created_by: String,
+    /// sha256 of the manifest's JSON without this field (absent in manifests written before
+    /// manifests were sealed, which load unchecked).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub manifest_sha256: Option<String>,
+}
+
+/// The seal of a manifest's JSON: the sha256 of the value without its `manifest_sha256`. It is
+/// taken over the JSON as read, not over the struct it parses into, so an edit the struct would
+/// not see (a misspelt key inside the generator, which its defaults then fill) is refused too.
+fn manifest_digest(value: &serde_json::Value) -> String {
+    let mut unsealed = value.clone();
+    if let Some(fields) = unsealed.as_object_mut() {
+        fields.remove("manifest_sha256");
+    }
+    sha256_hex(&serde_json::to_vec(&unsealed).expect("a JSON value serialises"))
+}
+
+impl Manifest {
+    /// The manifest with the sha256 of its content ([`save`] seals what it writes).
+    pub fn sealed(self) -> Self {
+        let unsealed = Manifest {
+            manifest_sha256: None,
+            ..self
+        };
+        let value = serde_json::to_value(&unsealed).expect("a manifest serialises");
+        Manifest {
+            manifest_sha256: Some(manifest_digest(&value)),
+            ..unsealed
+        }
+    }
+
+    /// Whether the manifest's JSON `value` matches its seal; an unsealed (older) manifest
+    /// passes.
+    pub fn matches_seal(value: &serde_json::Value) -> bool {
+        match value.get("manifest_sha256") {
+            None => true,
+            Some(sealed) => sealed.as_str() == Some(manifest_digest(value).as_str()),
+        }
+    }
 }
 
 /// Transitions in D4RL's flat layout; row `t` of every array belongs to transition `t`.
@@ -370,6 +412,7 @@ pub fn save(
     manifest.sha256 = sha256_hex(&bytes);
     manifest.transitions = data.len();
     manifest.data_file = DATA_FILE.to_string();
+    let manifest = manifest.sealed();
     // A stale manifest must not vouch for new data while it is being written.
     let manifest_path = dir.join(MANIFEST_FILE);
     if manifest_path.exists() {
@@ -409,10 +452,19 @@ pub fn load_manifest(dir: &Path) -> Result<Manifest, DatasetError> {
             supported: FORMAT_VERSION,
         });
     }
+    let sealed = Manifest::matches_seal(&value);
     let manifest: Manifest = serde_json::from_value(value).map_err(|e| DatasetError::Manifest {
         path: path.clone(),
         message: e.to_string(),
     })?;
+    if !sealed {
+        return Err(DatasetError::Manifest {
+            path,
+            message: "the manifest does not match its sha256 (damaged or edited; \
+                      regenerate the dataset with `collect <id> --force`)"
+                .into(),
+        });
+    }
     let generator = &manifest.generator;
     match generator_version(&generator.name) {
         Some(current) if current != generator.version => Err(DatasetError::StaleGenerator {

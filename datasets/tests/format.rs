@@ -52,6 +52,7 @@ fn manifest(n: usize) -> Manifest {
         data_file: String::new(),
         sha256: String::new(),
         created_by: "test".into(),
+        manifest_sha256: None,
     }
 }
 
@@ -59,12 +60,19 @@ fn saved(dir: &Path, data: &Transitions) {
     save(dir, manifest(data.len()), data).unwrap();
 }
 
+/// Edits `manifest.json` as `collect` would have written it: re-sealed when the edit still
+/// parses as a manifest, so the test reaches the check it aims at rather than the seal.
 fn rewrite_manifest(dir: &Path, edit: impl FnOnce(&mut serde_json::Value)) {
     let path = dir.join(MANIFEST_FILE);
     let mut value: serde_json::Value =
         serde_json::from_str(&fs::read_to_string(&path).unwrap()).unwrap();
     edit(&mut value);
-    fs::write(path, serde_json::to_string(&value).unwrap()).unwrap();
+    value.as_object_mut().unwrap().remove("manifest_sha256");
+    let text = match serde_json::from_value::<Manifest>(value.clone()) {
+        Ok(manifest) => serde_json::to_string(&manifest.sealed()).unwrap(),
+        Err(_) => serde_json::to_string(&value).unwrap(),
+    };
+    fs::write(path, text).unwrap();
 }
 
 #[test]
@@ -342,8 +350,7 @@ fn data_from_an_older_generator_is_refused_as_stale() {
 }
 
 /// Over many random byte flips and truncations of `data.npz` the loader never panics and never
-/// loads: each is an error that names the file. (`manifest.json` carries no seal of its own, so
-/// a flip inside one of its numbers can still load; only its structure is checked.)
+/// loads: each is an error that names the file.
 #[test]
 fn random_damage_to_the_data_file_is_always_an_error_naming_it() {
     use rand::{Rng, SeedableRng};
@@ -368,4 +375,92 @@ fn random_damage_to_the_data_file_is_always_an_error_naming_it() {
     }
     fs::write(&path, &original).unwrap();
     load(dir.path()).unwrap();
+}
+
+/// The same for `manifest.json`, whose seal covers what the data's checksum does not (the
+/// reference scores, the seed, the generator's parameters): no flip or truncation loads, each
+/// is an error naming the manifest, and an edit that keeps the JSON valid is caught by the seal.
+#[test]
+fn random_damage_to_the_manifest_is_always_an_error_naming_it() {
+    use rand::{Rng, SeedableRng};
+    let dir = tempfile::tempdir().unwrap();
+    saved(dir.path(), &sample_transitions(40));
+    let path = dir.path().join(MANIFEST_FILE);
+    let original = fs::read(&path).unwrap();
+    let original_value: serde_json::Value = serde_json::from_slice(&original).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+    let mut still_json = 0;
+    for trial in 0..300 {
+        let mut damaged = original.clone();
+        if trial % 4 == 0 {
+            damaged.truncate(rng.random_range(0..original.len()));
+        } else {
+            let at = rng.random_range(0..original.len());
+            damaged[at] ^= rng.random_range(1..=255u8);
+        }
+        fs::write(&path, &damaged).unwrap();
+        // Whitespace turned into other whitespace, or the final newline cut, leaves the same
+        // manifest: that one loads.
+        let parsed = serde_json::from_slice::<serde_json::Value>(&damaged).ok();
+        if parsed.as_ref() == Some(&original_value) {
+            load(dir.path()).unwrap_or_else(|e| panic!("trial {trial}: {e}"));
+            continue;
+        }
+        still_json += usize::from(parsed.is_some());
+        let err = load(dir.path()).err().unwrap_or_else(|| {
+            panic!(
+                "trial {trial} loaded: {}",
+                String::from_utf8_lossy(&damaged)
+            )
+        });
+        assert!(
+            err.to_string().contains(MANIFEST_FILE),
+            "trial {trial}: {err}"
+        );
+    }
+    // Flips inside digits and strings keep the JSON valid; those are the seal's to catch.
+    assert!(
+        still_json >= 30,
+        "only {still_json} damaged manifests were valid JSON"
+    );
+    fs::write(&path, &original).unwrap();
+    load(dir.path()).unwrap();
+}
+
+/// A reference score edited by hand (valid JSON, plausible number) is refused by the seal, and
+/// a manifest written before manifests were sealed still loads.
+#[test]
+fn an_edited_reference_score_is_refused_and_an_unsealed_manifest_loads() {
+    let dir = tempfile::tempdir().unwrap();
+    saved(dir.path(), &sample_transitions(10));
+    let path = dir.path().join(MANIFEST_FILE);
+    let mut value: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(&path).unwrap()).unwrap();
+    assert!(value["manifest_sha256"]
+        .as_str()
+        .is_some_and(|s| s.len() == 64));
+    // A misspelt key the struct would not see (the generator's version then takes its default).
+    let generator = value["generator"].as_object().unwrap().clone();
+    let mut misspelt = value.clone();
+    let version = misspelt["generator"]
+        .as_object_mut()
+        .unwrap()
+        .remove("version")
+        .unwrap();
+    misspelt["generator"]["versien"] = version;
+    fs::write(&path, serde_json::to_string(&misspelt).unwrap()).unwrap();
+    let err = load(dir.path()).unwrap_err();
+    assert!(err.to_string().contains("sha256"), "{err}");
+    assert_eq!(value["generator"].as_object().unwrap(), &generator);
+    value["reference_scores"]["random"] = (-1.5).into();
+    fs::write(&path, serde_json::to_string(&value).unwrap()).unwrap();
+    let err = load(dir.path()).unwrap_err();
+    assert!(
+        matches!(&err, DatasetError::Manifest { message, .. } if message.contains("sha256")),
+        "{err}"
+    );
+    value.as_object_mut().unwrap().remove("manifest_sha256");
+    fs::write(&path, serde_json::to_string(&value).unwrap()).unwrap();
+    let loaded = load(dir.path()).unwrap();
+    assert_eq!(loaded.manifest.reference_scores.random, -1.5);
 }

@@ -561,6 +561,31 @@ mod tests {
         assert!(md.contains("3% of its reference budget"), "{md}");
     }
 
+    /// A seal hashes the record as it re-serialises, so every float must parse back to the bit:
+    /// scores computed here (not read from `train`'s JSON) with 17 significant digits are the
+    /// case a best-effort float parser gets wrong about one time in ten.
+    #[test]
+    fn a_sealed_record_with_any_floats_reads_back_as_written() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("umaze--QT-s0.json");
+        for trial in 0..200 {
+            let mut fresh = || {
+                let scale = 10f64.powi(rng.random_range(-3..4));
+                rng.random_range(-1.0..1.0) * scale
+            };
+            let mut written = record("umaze", "QT", 0, fresh(), fresh());
+            written.wall_seconds = fresh().abs();
+            let curve: Vec<f64> = (0..20).map(|_| fresh()).collect();
+            written.train_result = serde_json::json!({ "returns": curve });
+            let written = written.sealed();
+            fs::write(&path, serde_json::to_vec_pretty(&written).unwrap()).unwrap();
+            let read = read_records(dir.path()).unwrap_or_else(|e| panic!("trial {trial}: {e}"));
+            assert_eq!(read, vec![written], "trial {trial}");
+        }
+    }
+
     #[test]
     fn a_damaged_record_is_an_error_naming_it_never_a_silently_different_record() {
         use rand::{Rng, SeedableRng};
