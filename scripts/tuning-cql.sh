@@ -17,12 +17,14 @@
 #   bash scripts/tuning-cql.sh [JOBS]        (JOBS runs side by side, one thread each; default 2)
 #   bash scripts/tuning-cql.sh --list        (print the runs, run nothing)
 #   ONLY='REGEX' bash scripts/tuning-cql.sh  (only the runs whose name matches, e.g. '.*-s100')
-# Then: ablate curves results/tuning/cql-budget (curves.md and one SVG per dataset).
+# Then: ablate curves results/tuning/cql-budget --paired cql-corl cql-d3rlpy (curves.md with
+# the rule's paired differences, and one SVG per dataset); the script runs it when it ends.
 set -euo pipefail
 source "$(dirname "$0")/tuning-lib.sh"
 out=${OUT:-results/tuning/cql-budget}
 # 30k steps log 3000 training lines (1.5 MB a run); every 100th step's is kept.
 LOG_EVERY=${LOG_EVERY:-100}
+curves_flags=(--paired cql-corl cql-d3rlpy)
 mazes=(maze2d-umaze-v1 maze2d-medium-v1 maze2d-large-v1
   maze2d-umaze-dense-v1 maze2d-medium-dense-v1 maze2d-large-dense-v1)
 bodies=(hopper-like-medium-replay-v0 walker2d-like-medium-replay-v0

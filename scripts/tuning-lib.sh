@@ -12,6 +12,7 @@
 #                evaluation and critic lines all stay), for long runs whose logs would be MBs
 #   mazes, bodies  the datasets the runs train on (collected first if missing)
 #   out          where each run's directory goes (result.json and log.jsonl are what lands)
+#   curves_flags (optional) more flags for the closing `ablate curves`, e.g. `--paired A B`
 
 # Whether a selected run trains on dataset $1 (the second field of its line).
 needs() {
@@ -49,7 +50,7 @@ tuning_main() {
     [ -f "$data/$id/manifest.json" ] || "$bin/collect" "$id" --out "$data/$id"
   done
   echo "$selected" | run_lines "$jobs"
-  "$bin/ablate" curves "$out"
+  "$bin/ablate" curves "$out" ${curves_flags[@]+"${curves_flags[@]}"}
 }
 
 # Runs each line of stdin (NAME DATASET TRAIN-FLAGS...) through run_one, $1 side by side;

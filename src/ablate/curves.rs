@@ -276,6 +276,119 @@ pub fn svg(dataset: &str, curves: &[&Curve]) -> Result<String, String> {
     Ok(svg)
 }
 
+/// Two variants compared on the runs they share: for each (dataset, seed) both ran to the same
+/// last step, the challenger's last evaluation minus the base's, pooled per group of datasets
+/// (the mazes, the bodies). Pairing by seed removes the seed's own luck from the difference,
+/// which is what a tuning rule ("adopt only if the mean difference is above twice its s.e.")
+/// needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PairedComparison {
+    pub base: String,
+    pub challenger: String,
+    /// Per group, then per dataset: (name, differences).
+    pub groups: Vec<(String, Vec<f64>)>,
+    pub datasets: Vec<(String, Vec<f64>)>,
+    /// (dataset, seed) runs of either variant without a partner at the same last step.
+    pub unpaired: Vec<(String, u64)>,
+}
+
+/// The group a dataset pools into for a [`PairedComparison`].
+pub fn group_of(dataset: &str) -> &'static str {
+    if crate::ablate::presets::Preset::is_maze(dataset) {
+        "mazes"
+    } else {
+        "bodies"
+    }
+}
+
+/// Pairs `challenger` with `base` (run labels, e.g. `cql-d3rlpy` and `cql-corl`).
+pub fn paired(runs: &[RunCurve], base: &str, challenger: &str) -> Result<PairedComparison, String> {
+    let last = |run: &RunCurve| run.points.iter().max_by_key(|p| p.0).copied();
+    let of = |label: &str| -> BTreeMap<(String, u64), (usize, f64)> {
+        runs.iter()
+            .filter(|r| r.label == label)
+            .filter_map(|r| last(r).map(|l| ((r.dataset.clone(), r.seed), l)))
+            .collect()
+    };
+    let (bases, challengers) = (of(base), of(challenger));
+    for (label, found) in [(base, &bases), (challenger, &challengers)] {
+        if found.is_empty() {
+            let mut labels: Vec<&str> = runs.iter().map(|r| r.label.as_str()).collect();
+            labels.sort_unstable();
+            labels.dedup();
+            return Err(format!(
+                "no run labelled `{label}` (the labels here: {})",
+                labels.join(", ")
+            ));
+        }
+    }
+    let mut groups: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    let mut datasets: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    let mut unpaired = Vec::new();
+    for (key, (step, score)) in &challengers {
+        match bases.get(key) {
+            Some((base_step, base_score)) if base_step == step => {
+                let difference = score - base_score;
+                groups
+                    .entry(group_of(&key.0).to_string())
+                    .or_default()
+                    .push(difference);
+                datasets.entry(key.0.clone()).or_default().push(difference);
+            }
+            _ => unpaired.push(key.clone()),
+        }
+    }
+    unpaired.extend(
+        bases
+            .keys()
+            .filter(|k| !challengers.contains_key(*k))
+            .cloned(),
+    );
+    unpaired.sort();
+    Ok(PairedComparison {
+        base: base.to_string(),
+        challenger: challenger.to_string(),
+        groups: groups.into_iter().collect(),
+        datasets: datasets.into_iter().collect(),
+        unpaired,
+    })
+}
+
+impl PairedComparison {
+    /// A Markdown section: per group and per dataset, the pairs, the mean difference ± s.e.
+    /// and whether it clears twice its standard error.
+    pub fn markdown(&self) -> String {
+        let mut out = format!(
+            "\n## Paired: {} − {} (last evaluation)\n\nFor each (dataset, seed) both ran to the same last step, the difference of the last evaluation's normalised score; mean ± standard error over the pairs. \"> 2 s.e.\" says whether the mean is above twice its standard error (with at least two pairs).\n\n| datasets | pairs | difference | > 2 s.e. |\n|---|---|---|---|",
+            self.challenger, self.base
+        );
+        let rows = self.groups.iter().map(|(g, d)| (format!("**{g}**"), d));
+        let rows = rows.chain(self.datasets.iter().map(|(n, d)| (n.clone(), d)));
+        for (name, differences) in rows {
+            let (mean, stderr) = mean_stderr(differences);
+            let clears = differences.len() >= 2 && mean > 2.0 * stderr;
+            out.push_str(&format!(
+                "\n| {name} | {} | {mean:+.2} ± {stderr:.2} | {} |",
+                differences.len(),
+                if clears { "yes" } else { "no" }
+            ));
+        }
+        out.push('\n');
+        if !self.unpaired.is_empty() {
+            let list: Vec<String> = self
+                .unpaired
+                .iter()
+                .map(|(d, s)| format!("{d} s{s}"))
+                .collect();
+            out.push_str(&format!(
+                "\nWithout a partner at the same last step (left out): {}.\n",
+                list.join(", ")
+            ));
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -341,5 +454,64 @@ mod tests {
         assert!(parse_run("x-s1", "not json")
             .unwrap_err()
             .contains("not JSON"));
+    }
+
+    #[test]
+    fn paired_differences_pool_by_group_and_leave_out_the_unpaired() {
+        let run = |name: &str, d: &str, seed, last: f64| {
+            parse_run(name, &result(d, seed, &[(5, -100.0), (10, last)])).unwrap()
+        };
+        let (m, u, h) = (
+            "maze2d-medium-v1",
+            "maze2d-umaze-v1",
+            "hopper-like-medium-replay-v0",
+        );
+        let runs = vec![
+            run("maze2d-medium-v1-cql-corl-s100", m, 100, 10.0),
+            run("maze2d-medium-v1-cql-d3rlpy-s100", m, 100, 14.0),
+            run("maze2d-medium-v1-cql-corl-s101", m, 101, 20.0),
+            run("maze2d-medium-v1-cql-d3rlpy-s101", m, 101, 22.0),
+            run("maze2d-umaze-v1-cql-corl-s100", u, 100, 0.0),
+            run("maze2d-umaze-v1-cql-d3rlpy-s100", u, 100, 6.0),
+            // Stopped early: its last step (5) is not its partner's (10).
+            parse_run(
+                "maze2d-umaze-v1-cql-corl-s101",
+                &result(u, 101, &[(5, 0.0)]),
+            )
+            .unwrap(),
+            run("maze2d-umaze-v1-cql-d3rlpy-s101", u, 101, 50.0),
+            run("hopper-like-medium-replay-v0-cql-corl-s100", h, 100, 30.0),
+            run("hopper-like-medium-replay-v0-cql-d3rlpy-s100", h, 100, 25.0),
+            run("hopper-like-medium-replay-v0-cql-d3rlpy-s102", h, 102, 25.0),
+        ];
+        let cmp = paired(&runs, "cql-corl", "cql-d3rlpy").unwrap();
+        // Mazes: 4, 2, 6 → mean 4, variance (0 + 4 + 4)/2 = 4, s.e. √(4/3) = 1.155; 4 > 2.31.
+        let (name, mazes) = &cmp.groups[1];
+        assert_eq!(name, "mazes");
+        assert_eq!(mazes, &vec![4.0, 2.0, 6.0]);
+        assert_eq!(cmp.groups[0], ("bodies".to_string(), vec![-5.0]));
+        assert_eq!(
+            cmp.unpaired,
+            vec![(h.to_string(), 102), (u.to_string(), 101)]
+        );
+        let table = cmp.markdown();
+        assert!(
+            table.contains("| **mazes** | 3 | +4.00 ± 1.15 | yes |"),
+            "{table}"
+        );
+        assert!(
+            table.contains("| **bodies** | 1 | -5.00 ± 0.00 | no |"),
+            "one pair never clears: {table}"
+        );
+        assert!(
+            table.contains("| maze2d-medium-v1 | 2 | +3.00 ± 1.00 | yes |"),
+            "{table}"
+        );
+        assert!(table.contains("maze2d-umaze-v1 s101"), "{table}");
+        let err = paired(&runs, "cql-corl", "cql-lr").unwrap_err();
+        assert!(
+            err.contains("cql-lr") && err.contains("cql-d3rlpy"),
+            "{err}"
+        );
     }
 }

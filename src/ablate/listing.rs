@@ -135,12 +135,19 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
 }
 
 /// DIR/curves.md and DIR/curves-<dataset>.svg from the `train` runs under DIR.
-pub(crate) fn write_curves(dir: &Path) -> Result<()> {
+pub(crate) fn write_curves(dir: &Path, paired: Option<&[String]>) -> Result<()> {
     use crate::ablate::curves;
     let runs = curves::read_runs(dir).map_err(|e| anyhow!(e))?;
     let all = curves::aggregate(&runs);
+    let mut text = curves::markdown(&all);
+    if let Some([base, challenger]) = paired {
+        let comparison = curves::paired(&runs, base, challenger).map_err(|e| anyhow!(e))?;
+        let section = comparison.markdown();
+        print!("{section}");
+        text.push_str(&section);
+    }
     let path = dir.join("curves.md");
-    write_atomic(&path, curves::markdown(&all).as_bytes())?;
+    write_atomic(&path, text.as_bytes())?;
     eprintln!(
         "wrote {} ({} runs, {} curves)",
         path.display(),
