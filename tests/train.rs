@@ -268,3 +268,85 @@ fn a_device_this_build_lacks_is_refused_with_the_feature_to_enable() {
     let o = run("cpu");
     assert!(stderr(&o).contains("loading dataset"), "{}", stderr(&o));
 }
+
+/// TD3+BC through `train`, on the same data as the QT test, at CORL's settings and batch (256)
+/// on the small preset's 2×64 networks: it learns the dense umaze in 20k steps (a TD3+BC step
+/// of this size costs about a millisecond), logs its critic as CQL does, and resumes a finished
+/// run without training. The budget and batch were chosen on evaluation returns (seed 0: 41.9 ±
+/// 15.0 at 20k; at batch 64, −2.0 at 20k and 8.2 at 30k: its Q is nearly flat in the action
+/// until the critic has learnt, so the policy is mostly behaviour cloning), so this only
+/// guards that it learns.
+#[test]
+fn td3bc_learns_umaze_and_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("umaze");
+    collect_dense_umaze(&data);
+    let out = tmp.path().join("td3bc");
+    let train_td3bc = || {
+        Command::new(env!("CARGO_BIN_EXE_train"))
+            .args([
+                "--method",
+                "td3bc",
+                "--steps",
+                "20000",
+                "--eval-every",
+                "10000",
+            ])
+            .args(["--batch-size", "256", "--seed", "0", "--dataset"])
+            .arg(&data)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    let run = train_td3bc();
+    assert!(run.status.success(), "{}", stderr(&run));
+    let result = result_of(&out);
+    let last = &result["summary"]["last"][1];
+    let (score, se) = (
+        last["mean_normalized"].as_f64().unwrap(),
+        last["stderr_normalized"].as_f64().unwrap(),
+    );
+    eprintln!("TD3+BC umaze-dense: last {score:.1} ± {se:.1}");
+    assert!(
+        score > 10.0 && score > 2.0 * se,
+        "TD3+BC's last normalised score {score} ± {se} is not clearly above random (0)"
+    );
+    assert_eq!(result["summary"]["method"], "td3bc");
+    assert_eq!(result["config"]["alpha"], 2.5);
+    let log = std::fs::read_to_string(out.join("log.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let train = lines.iter().find(|l| l["kind"] == "train").unwrap();
+    for field in [
+        "critic_loss",
+        "actor_loss",
+        "mean_q",
+        "q_policy",
+        "lambda",
+        "bc_mse",
+    ] {
+        assert!(train["metrics"][field].is_f64(), "{field}: {train}");
+    }
+    let probes = lines.iter().filter(|l| l["kind"] == "critic").count();
+    assert_eq!(probes, 2, "one probe per evaluation");
+    assert!(stderr(&run).contains("Q at data"), "{}", stderr(&run));
+
+    let again = train_td3bc();
+    assert!(again.status.success(), "{}", stderr(&again));
+    assert!(stderr(&again).contains("resuming"), "{}", stderr(&again));
+    // A transformer flag is refused by name.
+    let refused = Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(["--method", "td3bc", "--eta", "1", "--dataset"])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(
+        stderr(&refused).contains("--eta is a transformer setting; --method td3bc"),
+        "{}",
+        stderr(&refused)
+    );
+}

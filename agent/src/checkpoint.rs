@@ -11,6 +11,7 @@ use serde::{de::DeserializeOwned, Serialize};
 
 use crate::cql::{CqlConfig, CqlTrainer};
 use crate::qt::{QtConfig, QtTrainer};
+use crate::td3_bc::{Td3BcConfig, Td3BcTrainer};
 
 /// Errors while saving or restoring a checkpoint; each names the path.
 #[derive(Debug, thiserror::Error)]
@@ -303,5 +304,60 @@ pub fn load_cql<E: DeserializeOwned>(
     t.alpha_optim = load_optimizer(&mut t.alpha_optim, dir, "alpha_optim")?;
     t.alpha_prime_optim = load_optimizer(&mut t.alpha_prime_optim, dir, "alpha_prime_optim")?;
     t.step = step;
+    Ok((t, extra))
+}
+
+/// Saves a TD3+BC trainer: the networks, their targets and optimisers, the step.
+pub fn save_td3bc<E: Serialize>(
+    trainer: &Td3BcTrainer,
+    extra: &E,
+    dir: &Path,
+) -> Result<(), CheckpointError> {
+    write_dir(dir, |tmp| {
+        save_module(&trainer.actor, tmp, "actor")?;
+        save_module(&trainer.actor_target, tmp, "actor_target")?;
+        save_module(&trainer.critic, tmp, "critic")?;
+        save_module(&trainer.critic_target, tmp, "critic_target")?;
+        save_optimizer(&trainer.actor_optim, tmp, "actor_optim")?;
+        save_optimizer(&trainer.critic_optim, tmp, "critic_optim")?;
+        write_state(
+            tmp,
+            serde_json::json!({
+                "step": trainer.step,
+                "dims": trainer.dims(),
+                "config": trainer.config,
+                "last_actor": trainer.last_actor(),
+                "extra": extra,
+            }),
+        )
+    })
+}
+
+/// Restores a TD3+BC trainer saved by [`save_td3bc`] with the same configuration and
+/// dimensions.
+pub fn load_td3bc<E: DeserializeOwned>(
+    config: &Td3BcConfig,
+    state_dim: usize,
+    action_dim: usize,
+    device: &Device,
+    dir: &Path,
+) -> Result<(Td3BcTrainer, E), CheckpointError> {
+    verify_checksums(dir)?;
+    let (step, extra) = read_state(dir, config, state_dim, action_dim)?;
+    let state_path = dir.join("state.json");
+    let state: serde_json::Value =
+        serde_json::from_slice(&fs::read(&state_path).map_err(io(&state_path))?)
+            .map_err(|e| format_err(&state_path, e))?;
+    let last_actor = serde_json::from_value(state["last_actor"].clone())
+        .map_err(|e| format_err(&state_path, e))?;
+    let mut t = Td3BcTrainer::new(config.clone(), state_dim, action_dim, device);
+    t.actor = load_module(t.actor, dir, "actor")?;
+    t.actor_target = load_module(t.actor_target, dir, "actor_target")?;
+    t.critic = load_module(t.critic, dir, "critic")?;
+    t.critic_target = load_module(t.critic_target, dir, "critic_target")?;
+    t.actor_optim = load_optimizer(&mut t.actor_optim, dir, "actor_optim")?;
+    t.critic_optim = load_optimizer(&mut t.critic_optim, dir, "critic_optim")?;
+    t.step = step;
+    t.set_last_actor(last_actor);
     Ok((t, extra))
 }

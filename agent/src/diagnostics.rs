@@ -14,9 +14,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::critic::TwinCritic;
 use crate::ctp::Ctp;
+use crate::deterministic_actor::StatePolicy;
 use crate::qt::BatchTensors;
 use crate::sampler::{WindowBatch, WindowSampler};
-use crate::tanh_gaussian::TanhGaussianActor;
 
 /// Means over the real steps of the probe windows. Q is the min of the two critics given; without
 /// critics (DT, BC) every Q field is NaN (null in JSON) and the action gap is still measured.
@@ -88,18 +88,18 @@ impl CriticProbe {
         self.summarise(&tensors, policy_actions, critic, device)
     }
 
-    /// The report for a policy that acts on the state alone (CQL's actor, by its deterministic
-    /// action tanh(mean)), on the same windows: each position is one state.
+    /// The report for a policy that acts on the state alone (CQL's and TD3+BC's actors, by
+    /// their evaluation action), on the same windows: each position is one state.
     pub fn report_state_policy(
         &self,
-        actor: &TanhGaussianActor,
+        actor: &impl StatePolicy,
         critic: &TwinCritic,
         device: &Device,
     ) -> CriticReport {
         let tensors = BatchTensors::new(&self.batch, device);
         let rows = self.batch.batch * self.batch.context;
         let states = tensors.states.clone().reshape([rows, self.batch.state_dim]);
-        let policy_actions = actor.deterministic(states);
+        let policy_actions = actor.act(states);
         self.summarise(&tensors, policy_actions, Some(critic), device)
     }
 

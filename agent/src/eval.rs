@@ -10,9 +10,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::critic::TwinCritic;
 use crate::ctp::Ctp;
+use crate::deterministic_actor::StatePolicy;
 use crate::qt::Selection;
 use crate::sampler::StateNormalizer;
-use crate::tanh_gaussian::TanhGaussianActor;
 
 /// The evaluation protocol, identical for every method.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -268,12 +268,12 @@ pub fn evaluate(
     ))
 }
 
-/// Runs `config.episodes` episodes of a Markovian `actor` (CQL) in `config.env_id` under the
-/// same protocol as [`evaluate`] (the same reset seeds, horizon and normalisation), acting
-/// with its deterministic action max_action·tanh(mean). `config`'s context and RTG fields are
+/// Runs `config.episodes` episodes of a Markovian `actor` (CQL, TD3+BC) in `config.env_id`
+/// under the same protocol as [`evaluate`] (the same reset seeds, horizon and normalisation),
+/// acting with its evaluation action ([`StatePolicy::act`]). `config`'s context and RTG fields are
 /// not used.
 pub fn evaluate_actor(
-    actor: &TanhGaussianActor,
+    actor: &impl StatePolicy,
     normalizer: &StateNormalizer,
     reference: &ReferenceScores,
     config: &EvalConfig,
@@ -298,7 +298,7 @@ pub fn evaluate_actor(
             normalizer.normalize_into(&observations[e], &mut states[r * s..(r + 1) * s]);
         }
         let actions = actor
-            .deterministic(Tensor::from_data(
+            .act(Tensor::from_data(
                 TensorData::new(states, [running.len(), s]),
                 device,
             ))

@@ -1,5 +1,5 @@
 //! qtbench agents in burn: the Q-value regularised transformer (QT), the baselines that share
-//! its code (DT, BC, QDT's relabelled DT) and CQL.
+//! its code (DT, BC, QDT's relabelled DT), CQL and TD3+BC.
 //!
 //! The agent knows environments only through [`qtbench_envs::Env`] and data only through
 //! [`qtbench_datasets::Dataset`].
@@ -11,6 +11,7 @@ pub mod cql;
 pub mod critic;
 pub mod ctp;
 pub mod denormals;
+pub mod deterministic_actor;
 pub mod device_rng;
 pub mod devices;
 pub mod diagnostics;
@@ -26,15 +27,18 @@ pub mod sampler;
 pub mod soft_update;
 pub mod tanh_gaussian;
 pub mod targets;
+pub mod td3_bc;
 pub mod threads;
 pub mod transitions;
 
 pub use allocator::keep_freed_tensor_memory;
 pub use cql::{CqlConfig, CqlMetrics, CqlTrainer};
+pub use deterministic_actor::{DeterministicActor, StatePolicy};
 pub use devices::DeviceChoice;
 pub use diagnostics::{CriticProbe, CriticReport};
 pub use eval::{evaluate, evaluate_actor, EvalConfig, EvalResult};
 pub use qt::{Method, QtConfig, QtTrainer, Selection, StepMetrics};
 pub use sampler::{SamplerConfig, StateNormalizer, WindowBatch, WindowSampler};
+pub use td3_bc::{Td3BcConfig, Td3BcMetrics, Td3BcTrainer};
 pub use threads::{on_tensor_threads, outside_tensor_threads};
 pub use transitions::{TransitionBatch, TransitionSampler};

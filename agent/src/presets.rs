@@ -3,6 +3,7 @@
 use qtbench_datasets::{Manifest, RewardRelabel};
 
 use crate::cql::CqlConfig;
+use crate::td3_bc::Td3BcConfig;
 
 /// The task-specific part of a QT configuration.
 #[derive(Debug, Clone, PartialEq)]
@@ -113,6 +114,13 @@ fn dense_task_hyperparameters(manifest: &Manifest) -> TaskHyperparameters {
         rtg_targets: vec![300.0, 200.0, 150.0, 100.0, 50.0, 20.0],
         delayed_reward,
     }
+}
+
+/// TD3+BC's configuration for the dataset of `manifest`: CORL's defaults (its maze2d and
+/// locomotion configs keep them), and in delayed-reward data every episode end as terminal.
+pub fn td3bc_hyperparameters(manifest: &Manifest) -> Td3BcConfig {
+    let delayed = dense_task_hyperparameters(manifest).delayed_reward;
+    Td3BcConfig::new().with_delayed_reward(delayed)
 }
 
 /// CQL's configuration for the dataset of `manifest`: CORL's defaults, its maze2d configs'

@@ -6,11 +6,11 @@ use std::path::PathBuf;
 use anyhow::{bail, Result};
 use clap::{Parser, ValueEnum};
 use qtbench_agent::presets::{
-    cql_hyperparameters, is_locomotion, task_hyperparameters, SMALL_DENSE_LOCOMOTION_ETA,
-    SMALL_LOCOMOTION_CRITIC_HIDDEN,
+    cql_hyperparameters, is_locomotion, task_hyperparameters, td3bc_hyperparameters,
+    SMALL_DENSE_LOCOMOTION_ETA, SMALL_LOCOMOTION_CRITIC_HIDDEN,
 };
 use qtbench_agent::targets::TargetKind;
-use qtbench_agent::{CqlConfig, DeviceChoice, Method, QtConfig, Selection};
+use qtbench_agent::{CqlConfig, DeviceChoice, Method, QtConfig, Selection, Td3BcConfig};
 use qtbench_datasets::Manifest;
 use serde::{de::DeserializeOwned, Serialize};
 
@@ -27,6 +27,9 @@ pub(crate) enum Algorithm {
     Cql,
     /// Q-learning Decision Transformer: CQL, relabelled returns-to-go, then DT.
     Qdt,
+    /// TD3 with behaviour cloning (CORL's).
+    #[value(name = "td3bc")]
+    Td3Bc,
 }
 
 impl Algorithm {
@@ -37,6 +40,7 @@ impl Algorithm {
             Algorithm::Bc => "bc",
             Algorithm::Cql => "cql",
             Algorithm::Qdt => "qdt",
+            Algorithm::Td3Bc => "td3bc",
         }
     }
 
@@ -46,7 +50,7 @@ impl Algorithm {
             Algorithm::Qt => Some(Method::Qt),
             Algorithm::Dt | Algorithm::Qdt => Some(Method::Dt),
             Algorithm::Bc => Some(Method::Bc),
-            Algorithm::Cql => None,
+            Algorithm::Cql | Algorithm::Td3Bc => None,
         }
     }
 }
@@ -84,21 +88,25 @@ pub struct Args {
     /// the device; results are reproducible per device and seed.
     #[arg(long, default_value = "cpu")]
     pub(crate) device: DeviceChoice,
-    /// qt, dt, bc, cql or qdt. DT and BC (and QDT's DT) train as the Decision Transformer
+    /// qt, dt, bc, cql, qdt or td3bc. DT and BC (and QDT's DT) train as the Decision Transformer
     /// paper does: AdamW lr 1e-4, weight decay 1e-4, grad-norm clip 0.25, linear warm-up over
     /// 10k steps (a tenth of the run below 100k steps), then a constant rate. QT: the official
     /// code's Adam (coupled L2 1e-4) at 3e-4 on the official cosine (T_max 500k steps, stepped
     /// every 1000), grad-norm clip from the paper's Table 9. CQL: CORL's `cql.py` defaults
     /// (policy lr 3e-5, Q lr 3e-4, τ 5e-3, 10 sampled actions, α 10; maze2d its Lagrange
     /// version with action gap 5, as CORL's maze2d configs). QDT: a CQL run (cached, see
-    /// --cache-dir), returns-to-go relabelled with its value, then DT.
+    /// --cache-dir), returns-to-go relabelled with its value, then DT. TD3+BC: CORL's
+    /// `td3_bc.py` (α 2.5, lr 3e-4, target noise 0.2 clipped at 0.5, the actor and targets
+    /// every 2nd step, τ 5e-3).
     #[arg(long, value_enum, default_value = "qt")]
     pub(crate) method: Algorithm,
     /// Network sizes; small on the locomotion bodies: QT's critics 3×256 (as the quick
-    /// tables); CQL small: 3×64 actor and critics, batch 64; CQL paper: CORL's 3×256, batch 256.
+    /// tables); CQL small: 3×64 actor and critics, batch 64; CQL paper: CORL's 3×256, batch 256;
+    /// TD3+BC small: 2×64, batch 64; TD3+BC paper: CORL's 2×256, batch 256.
     #[arg(long, value_enum, default_value = "small")]
     pub(crate) preset: Preset,
-    /// Gradient steps [default: 50000 with --preset paper (CQL: CORL's 1M), 5000 with small].
+    /// Gradient steps [default: 50000 with --preset paper (CQL, TD3+BC: CORL's 1M), 5000 with
+    /// small].
     #[arg(long)]
     pub(crate) steps: Option<usize>,
     /// QDT: gradient steps of its CQL stage [default: as --steps].
@@ -252,20 +260,8 @@ pub(crate) fn cql_config_from(
     manifest: &Manifest,
     steps: Option<usize>,
 ) -> Result<CqlConfig> {
-    let qt_only = [
-        ("--eta", args.eta.is_some()),
-        ("--grad-norm", args.grad_norm.is_some()),
-        ("--context", args.context.is_some()),
-        ("--micro-batches", args.micro_batches.is_some()),
-        ("--state-loss-weight", args.state_loss_weight != 0.0),
-        ("--no-train-q", args.no_train_q),
-        ("--no-infer-q", args.no_infer_q),
-        ("--softmax", args.softmax),
-    ];
     if args.method == Algorithm::Cql {
-        if let Some((flag, _)) = qt_only.iter().find(|(_, given)| *given) {
-            bail!("{flag} is a transformer setting; --method cql does not use it");
-        }
+        refuse_transformer_flags(args)?;
     }
     let mut config = cql_hyperparameters(manifest).with_seed(args.seed);
     config = match args.preset {
@@ -284,6 +280,47 @@ pub(crate) fn cql_config_from(
     }
     config.validate().map_err(invalid)?;
     Ok(config)
+}
+
+/// TD3+BC's configuration: CORL's defaults, the preset's sizes, then the flags that apply to
+/// it. Transformer flags are refused.
+pub(crate) fn td3bc_config_from(args: &Args, manifest: &Manifest) -> Result<Td3BcConfig> {
+    refuse_transformer_flags(args)?;
+    let mut config = td3bc_hyperparameters(manifest).with_seed(args.seed);
+    config = match args.preset {
+        Preset::Paper => config,
+        Preset::Small => config.with_hidden(64).with_batch_size(64).with_steps(5_000),
+    };
+    if let Some(v) = args.steps {
+        config = config.with_steps(v);
+    }
+    if let Some(v) = args.batch_size {
+        config = config.with_batch_size(v);
+    }
+    config = apply_overrides(config, &args.overrides)?;
+    config.validate().map_err(invalid)?;
+    Ok(config)
+}
+
+/// A Markovian method (CQL, TD3+BC) refuses the transformer's flags by name.
+fn refuse_transformer_flags(args: &Args) -> Result<()> {
+    let qt_only = [
+        ("--eta", args.eta.is_some()),
+        ("--grad-norm", args.grad_norm.is_some()),
+        ("--context", args.context.is_some()),
+        ("--micro-batches", args.micro_batches.is_some()),
+        ("--state-loss-weight", args.state_loss_weight != 0.0),
+        ("--no-train-q", args.no_train_q),
+        ("--no-infer-q", args.no_infer_q),
+        ("--softmax", args.softmax),
+    ];
+    match qt_only.iter().find(|(_, given)| *given) {
+        Some((flag, _)) => bail!(
+            "{flag} is a transformer setting; --method {} does not use it",
+            args.method.name()
+        ),
+        None => Ok(()),
+    }
 }
 
 /// A configuration field out of its range, named as the flags and `--set` name it.

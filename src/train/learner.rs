@@ -6,10 +6,12 @@ use std::path::Path;
 use anyhow::Result;
 use burn::tensor::Device;
 use qtbench_agent::checkpoint;
+use qtbench_agent::critic::TwinCritic;
 use qtbench_agent::presets::task_hyperparameters;
 use qtbench_agent::{
     evaluate, evaluate_actor, CqlConfig, CqlTrainer, CriticProbe, CriticReport, EvalConfig,
-    EvalResult, Method, QtConfig, QtTrainer, Selection, TransitionSampler, WindowSampler,
+    EvalResult, Method, QtConfig, QtTrainer, Selection, StatePolicy, Td3BcConfig, Td3BcTrainer,
+    TransitionBatch, TransitionSampler, WindowSampler,
 };
 use qtbench_datasets::{Dataset, Manifest};
 use rand::SeedableRng;
@@ -232,15 +234,79 @@ impl Learner for TransformerLearner {
     }
 }
 
-/// CQL on single transitions.
-pub(crate) struct CqlLearner {
-    trainer: CqlTrainer,
+/// What a Markovian method (CQL, TD3+BC) trains and is judged on, whatever its networks: the
+/// dataset's single transitions, the evaluation protocol every method shares, and the critic
+/// probe on the windows QT's small preset probes (each position one state), so its numbers sit
+/// beside QT's.
+pub(crate) struct TransitionData {
     sampler: TransitionSampler,
-    /// The critic probe on the windows QT's small preset probes (each position one state).
     probe: CriticProbe,
     eval: EvalConfig,
     manifest: Manifest,
     device: Device,
+}
+
+impl TransitionData {
+    fn new(
+        dataset: &Dataset,
+        delayed_reward: bool,
+        discount: f64,
+        seed: u64,
+        episodes: usize,
+        device: &Device,
+    ) -> Self {
+        let task = task_hyperparameters(&dataset.manifest);
+        let windows = QtConfig::cpu_small(Method::Qt)
+            .with_rtg_scale(task.rtg_scale)
+            .with_delayed_reward(delayed_reward)
+            .sampler_config();
+        Self {
+            sampler: TransitionSampler::new(&dataset.transitions, delayed_reward),
+            probe: CriticProbe::new(
+                &WindowSampler::new(dataset, windows, seed),
+                discount as f32,
+                CRITIC_PROBE_WINDOWS,
+                CRITIC_PROBE_SEED,
+            ),
+            eval: eval_config(&dataset.manifest, episodes, seed, None),
+            manifest: dataset.manifest.clone(),
+            device: device.clone(),
+        }
+    }
+
+    /// The batch of gradient step `step` of a run seeded `seed`, drawn from (seed, step) so a
+    /// resumed run draws the batches the interrupted one would have.
+    fn batch(&self, seed: u64, step: usize, size: usize) -> TransitionBatch {
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(seed.wrapping_mul(1_000_003).wrapping_add(step as u64));
+        self.sampler.sample(&mut rng, size)
+    }
+
+    fn evaluate(
+        &self,
+        actor: &impl StatePolicy,
+        on_step: &mut dyn FnMut(usize, &[Vec<f32>]),
+    ) -> Result<EvalResult> {
+        Ok(evaluate_actor(
+            actor,
+            self.sampler.normalizer(),
+            &self.manifest.reference_scores,
+            &self.eval,
+            &self.device,
+            on_step,
+        )?)
+    }
+
+    fn diagnose(&self, actor: &impl StatePolicy, critic: &TwinCritic) -> Diagnostic {
+        let report = self.probe.report_state_policy(actor, critic, &self.device);
+        critic_diagnostic(&report, true)
+    }
+}
+
+/// CQL on single transitions.
+pub(crate) struct CqlLearner {
+    trainer: CqlTrainer,
+    data: TransitionData,
 }
 
 impl CqlLearner {
@@ -252,37 +318,25 @@ impl CqlLearner {
         restart: bool,
         device: &Device,
     ) -> Result<(Self, Option<RunSummary>)> {
-        let manifest = dataset.manifest.clone();
-        let device = device.clone();
-        let (s, a) = (manifest.observation_dim, manifest.action_dim);
+        let (s, a) = (
+            dataset.manifest.observation_dim,
+            dataset.manifest.action_dim,
+        );
         let (trainer, summary) = if ckpt_dir.exists() && !restart {
-            let (trainer, summary) = checkpoint::load_cql(config, s, a, &device, ckpt_dir)?;
+            let (trainer, summary) = checkpoint::load_cql(config, s, a, device, ckpt_dir)?;
             (trainer, Some(summary))
         } else {
-            (CqlTrainer::new(config.clone(), s, a, &device), None)
+            (CqlTrainer::new(config.clone(), s, a, device), None)
         };
-        let task = task_hyperparameters(&manifest);
-        let windows = QtConfig::cpu_small(Method::Qt)
-            .with_rtg_scale(task.rtg_scale)
-            .with_delayed_reward(config.delayed_reward)
-            .sampler_config();
-        let probe = CriticProbe::new(
-            &WindowSampler::new(dataset, windows, config.seed),
-            config.discount as f32,
-            CRITIC_PROBE_WINDOWS,
-            CRITIC_PROBE_SEED,
+        let data = TransitionData::new(
+            dataset,
+            config.delayed_reward,
+            config.discount,
+            config.seed,
+            episodes,
+            device,
         );
-        Ok((
-            Self {
-                trainer,
-                sampler: TransitionSampler::new(&dataset.transitions, config.delayed_reward),
-                probe,
-                eval: eval_config(&manifest, episodes, config.seed, None),
-                manifest,
-                device,
-            },
-            summary,
-        ))
+        Ok((Self { trainer, data }, summary))
     }
 }
 
@@ -293,13 +347,9 @@ impl Learner for CqlLearner {
 
     fn train_step(&mut self) -> StepReport {
         let config = &self.trainer.config;
-        let mut rng = ChaCha8Rng::seed_from_u64(
-            config
-                .seed
-                .wrapping_mul(1_000_003)
-                .wrapping_add(self.trainer.step as u64),
-        );
-        let batch = self.sampler.sample(&mut rng, config.batch_size);
+        let batch = self
+            .data
+            .batch(config.seed, self.trainer.step, config.batch_size);
         let m = self.trainer.train_step(&batch);
         StepReport {
             metrics: serde_json::to_value(m).expect("serialisable"),
@@ -328,27 +378,97 @@ impl Learner for CqlLearner {
     }
 
     fn evaluate(&self, on_step: &mut dyn FnMut(usize, &[Vec<f32>])) -> Result<EvalResult> {
-        let (actor, _) = self.trainer.inference_models();
-        Ok(evaluate_actor(
-            &actor,
-            self.sampler.normalizer(),
-            &self.manifest.reference_scores,
-            &self.eval,
-            &self.device,
-            on_step,
-        )?)
+        self.data
+            .evaluate(&self.trainer.inference_models().0, on_step)
     }
 
     fn diagnose(&self) -> Option<Diagnostic> {
         let (actor, critic) = self.trainer.inference_models();
-        let report = self
-            .probe
-            .report_state_policy(&actor, &critic, &self.device);
-        Some(critic_diagnostic(&report, true))
+        Some(self.data.diagnose(&actor, &critic))
     }
 
     fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()> {
         Ok(checkpoint::save_cql(&self.trainer, summary, dir)?)
+    }
+}
+
+/// TD3+BC on single transitions.
+pub(crate) struct Td3BcLearner {
+    trainer: Td3BcTrainer,
+    data: TransitionData,
+}
+
+impl Td3BcLearner {
+    pub(crate) fn open(
+        config: &Td3BcConfig,
+        dataset: &Dataset,
+        episodes: usize,
+        ckpt_dir: &Path,
+        restart: bool,
+        device: &Device,
+    ) -> Result<(Self, Option<RunSummary>)> {
+        let (s, a) = (
+            dataset.manifest.observation_dim,
+            dataset.manifest.action_dim,
+        );
+        let (trainer, summary) = if ckpt_dir.exists() && !restart {
+            let (trainer, summary) = checkpoint::load_td3bc(config, s, a, device, ckpt_dir)?;
+            (trainer, Some(summary))
+        } else {
+            (Td3BcTrainer::new(config.clone(), s, a, device), None)
+        };
+        let data = TransitionData::new(
+            dataset,
+            config.delayed_reward,
+            config.discount,
+            config.seed,
+            episodes,
+            device,
+        );
+        Ok((Self { trainer, data }, summary))
+    }
+}
+
+impl Learner for Td3BcLearner {
+    fn step(&self) -> usize {
+        self.trainer.step
+    }
+
+    fn train_step(&mut self) -> StepReport {
+        let config = &self.trainer.config;
+        let batch = self
+            .data
+            .batch(config.seed, self.trainer.step, config.batch_size);
+        let m = self.trainer.train_step(&batch);
+        StepReport {
+            metrics: serde_json::to_value(m).expect("serialisable"),
+            message: format!(
+                "critic {:.3} Q data {:.2} π {:.2} λ {:.3} bc {:.4}",
+                m.critic_loss, m.mean_q, m.q_policy, m.lambda, m.bc_mse
+            ),
+            scalars: vec![
+                ("train/critic_loss", m.critic_loss),
+                ("train/mean_q", m.mean_q),
+                ("train/q_policy", m.q_policy),
+                ("train/lambda", m.lambda),
+                ("train/bc_mse", m.bc_mse),
+                ("train/actor_loss", m.actor_loss),
+            ],
+        }
+    }
+
+    fn evaluate(&self, on_step: &mut dyn FnMut(usize, &[Vec<f32>])) -> Result<EvalResult> {
+        self.data
+            .evaluate(&self.trainer.inference_models().0, on_step)
+    }
+
+    fn diagnose(&self) -> Option<Diagnostic> {
+        let (actor, critic) = self.trainer.inference_models();
+        Some(self.data.diagnose(&actor, &critic))
+    }
+
+    fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()> {
+        Ok(checkpoint::save_td3bc(&self.trainer, summary, dir)?)
     }
 }
 

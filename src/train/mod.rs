@@ -1,4 +1,4 @@
-//! `train`: train QT, DT, BC, CQL or QDT on a dataset and evaluate it in the dataset's
+//! `train`: train QT, DT, BC, CQL, QDT or TD3+BC on a dataset and evaluate it in the dataset's
 //! environment. Every method runs through the same loop (`driver::drive`): the same evaluation
 //! protocol and seeds, JSON-lines log, checkpoints, resume and `result.json`.
 
@@ -95,6 +95,30 @@ pub fn run(args: Args) -> Result<()> {
         return Ok(());
     }
 
+    if args.method == Algorithm::Td3Bc {
+        let config = td3bc_config_from(&args, &manifest)?;
+        let (mut learner, resumed) = Td3BcLearner::open(
+            &config,
+            &dataset,
+            args.eval_episodes,
+            &out.join("checkpoint"),
+            args.restart,
+            &device,
+        )
+        .with_context(|| resume_hint(&out))?;
+        let plan = RunPlan {
+            out: &out,
+            label: format!("TD3+BC {}", manifest.dataset),
+            steps: config.steps,
+            eval_every: args.eval_every.unwrap_or((config.steps / 5).max(1)),
+            config: serde_json::to_value(&config)?,
+            extra: serde_json::json!({ "device": args.device.to_string() }),
+            record: args.record.as_deref(),
+            rtg_targets: Vec::new(),
+        };
+        return train_to_end(&mut learner, resumed, &plan, &args, &manifest, config.seed);
+    }
+
     let config = config_from(&args, &manifest)?;
     let (relabelled, extra) = if args.method == Algorithm::Qdt {
         let cql = cql_config_from(&args, &manifest, args.cql_steps.or(args.steps))?;
@@ -143,15 +167,6 @@ pub fn run(args: Args) -> Result<()> {
         &device,
     )
     .with_context(|| resume_hint(&out))?;
-    let summary = start_summary(
-        resumed,
-        &out,
-        learner.step(),
-        &manifest,
-        args.method,
-        config.seed,
-        config.steps,
-    )?;
     let plan = RunPlan {
         out: &out,
         label: format!("{} {}", args.method.name().to_uppercase(), manifest.dataset),
@@ -162,7 +177,29 @@ pub fn run(args: Args) -> Result<()> {
         record: args.record.as_deref(),
         rtg_targets: config.rtg_targets.clone(),
     };
-    let summary = drive(&mut learner, summary, &plan, &manifest)?;
-    print_result(&manifest, args.method, config.seed, &summary, &out);
+    train_to_end(&mut learner, resumed, &plan, &args, &manifest, config.seed)
+}
+
+/// Trains `learner` (from the checkpoint's summary `resumed`, if one was found) through the
+/// loop every method shares to `plan.steps`, and prints its last and best evaluation.
+fn train_to_end(
+    learner: &mut dyn Learner,
+    resumed: Option<RunSummary>,
+    plan: &RunPlan,
+    args: &Args,
+    manifest: &Manifest,
+    seed: u64,
+) -> Result<()> {
+    let summary = start_summary(
+        resumed,
+        plan.out,
+        learner.step(),
+        manifest,
+        args.method,
+        seed,
+        plan.steps,
+    )?;
+    let summary = drive(learner, summary, plan, manifest)?;
+    print_result(manifest, args.method, seed, &summary, plan.out);
     Ok(())
 }
