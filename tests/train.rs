@@ -350,3 +350,73 @@ fn td3bc_learns_umaze_and_resumes() {
         stderr(&refused)
     );
 }
+
+/// IQL through `train`, on the same data, at CORL's maze2d settings and batch (256) on the
+/// small preset's 2×64 networks: it learns the dense umaze in 20k steps (seed 0: 26.2 ± 3.9,
+/// chosen on evaluation returns, so this only guards that it learns), logs CORL's fields and
+/// the critic probe, and resumes a finished run without training.
+#[test]
+fn iql_learns_umaze_and_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("umaze");
+    collect_dense_umaze(&data);
+    let out = tmp.path().join("iql");
+    let train_iql = || {
+        Command::new(env!("CARGO_BIN_EXE_train"))
+            .args([
+                "--method",
+                "iql",
+                "--steps",
+                "20000",
+                "--eval-every",
+                "10000",
+            ])
+            .args(["--batch-size", "256", "--seed", "0", "--dataset"])
+            .arg(&data)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    let run = train_iql();
+    assert!(run.status.success(), "{}", stderr(&run));
+    let result = result_of(&out);
+    let last = &result["summary"]["last"][1];
+    let (score, se) = (
+        last["mean_normalized"].as_f64().unwrap(),
+        last["stderr_normalized"].as_f64().unwrap(),
+    );
+    eprintln!("IQL umaze-dense: last {score:.1} ± {se:.1}");
+    assert!(
+        score > 10.0 && score > 2.0 * se,
+        "IQL's last normalised score {score} ± {se} is not clearly above random (0)"
+    );
+    assert_eq!(result["summary"]["method"], "iql");
+    assert_eq!(result["config"]["expectile"], 0.7);
+    assert_eq!(
+        result["config"]["deterministic"], false,
+        "maze2d: the Gaussian actor"
+    );
+    let log = std::fs::read_to_string(out.join("log.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let train = lines.iter().find(|l| l["kind"] == "train").unwrap();
+    for field in [
+        "value_loss",
+        "q_loss",
+        "actor_loss",
+        "mean_v",
+        "mean_advantage",
+        "actor_lr",
+    ] {
+        assert!(train["metrics"][field].is_f64(), "{field}: {train}");
+    }
+    let probes = lines.iter().filter(|l| l["kind"] == "critic").count();
+    assert_eq!(probes, 2, "one probe per evaluation");
+
+    let again = train_iql();
+    assert!(again.status.success(), "{}", stderr(&again));
+    assert!(stderr(&again).contains("resuming"), "{}", stderr(&again));
+}

@@ -10,6 +10,7 @@ use burn::tensor::Device;
 use serde::{de::DeserializeOwned, Serialize};
 
 use crate::cql::{CqlConfig, CqlTrainer};
+use crate::iql::{IqlConfig, IqlTrainer};
 use crate::qt::{QtConfig, QtTrainer};
 use crate::td3_bc::{Td3BcConfig, Td3BcTrainer};
 
@@ -359,5 +360,53 @@ pub fn load_td3bc<E: DeserializeOwned>(
     t.critic_optim = load_optimizer(&mut t.critic_optim, dir, "critic_optim")?;
     t.step = step;
     t.set_last_actor(last_actor);
+    Ok((t, extra))
+}
+
+/// Saves an IQL trainer: the actor, V, the critics and their targets, the optimisers, the step.
+pub fn save_iql<E: Serialize>(
+    trainer: &IqlTrainer,
+    extra: &E,
+    dir: &Path,
+) -> Result<(), CheckpointError> {
+    write_dir(dir, |tmp| {
+        save_module(&trainer.actor, tmp, "actor")?;
+        save_module(&trainer.value, tmp, "value")?;
+        save_module(&trainer.critic, tmp, "critic")?;
+        save_module(&trainer.critic_target, tmp, "critic_target")?;
+        save_optimizer(&trainer.actor_optim, tmp, "actor_optim")?;
+        save_optimizer(&trainer.value_optim, tmp, "value_optim")?;
+        save_optimizer(&trainer.critic_optim, tmp, "critic_optim")?;
+        write_state(
+            tmp,
+            serde_json::json!({
+                "step": trainer.step,
+                "dims": trainer.dims(),
+                "config": trainer.config,
+                "extra": extra,
+            }),
+        )
+    })
+}
+
+/// Restores an IQL trainer saved by [`save_iql`] with the same configuration and dimensions.
+pub fn load_iql<E: DeserializeOwned>(
+    config: &IqlConfig,
+    state_dim: usize,
+    action_dim: usize,
+    device: &Device,
+    dir: &Path,
+) -> Result<(IqlTrainer, E), CheckpointError> {
+    verify_checksums(dir)?;
+    let (step, extra) = read_state(dir, config, state_dim, action_dim)?;
+    let mut t = IqlTrainer::new(config.clone(), state_dim, action_dim, device);
+    t.actor = load_module(t.actor, dir, "actor")?;
+    t.value = load_module(t.value, dir, "value")?;
+    t.critic = load_module(t.critic, dir, "critic")?;
+    t.critic_target = load_module(t.critic_target, dir, "critic_target")?;
+    t.actor_optim = load_optimizer(&mut t.actor_optim, dir, "actor_optim")?;
+    t.value_optim = load_optimizer(&mut t.value_optim, dir, "value_optim")?;
+    t.critic_optim = load_optimizer(&mut t.critic_optim, dir, "critic_optim")?;
+    t.step = step;
     Ok((t, extra))
 }

@@ -4,10 +4,9 @@
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
+use crate::mlp::{Mlp, MlpConfig};
 use crate::tanh_gaussian::TanhGaussianActor;
 
 /// A policy that acts on the (normalised) state alone: CQL's and TD3+BC's actors, as the
@@ -41,20 +40,17 @@ pub struct DeterministicActorConfig {
 
 #[derive(Module, Debug)]
 pub struct DeterministicActor {
-    layers: Vec<Linear>,
+    net: Mlp,
     max_action: f64,
 }
 
 impl DeterministicActorConfig {
     pub fn init(&self, device: &Device) -> DeterministicActor {
-        let mut widths = vec![self.state_dim];
-        widths.extend(std::iter::repeat_n(self.hidden, self.hidden_layers));
-        widths.push(self.action_dim);
         DeterministicActor {
-            layers: widths
-                .windows(2)
-                .map(|w| LinearConfig::new(w[0], w[1]).init(device))
-                .collect(),
+            net: MlpConfig::new(self.state_dim, self.action_dim)
+                .with_hidden(self.hidden)
+                .with_hidden_layers(self.hidden_layers)
+                .init(device),
             max_action: self.max_action,
         }
     }
@@ -63,15 +59,7 @@ impl DeterministicActorConfig {
 impl DeterministicActor {
     /// max_action · tanh(MLP(state)) `[N, A]`.
     pub fn forward(&self, states: Tensor<2>) -> Tensor<2> {
-        let mut x = states;
-        let last = self.layers.len() - 1;
-        for (i, layer) in self.layers.iter().enumerate() {
-            x = layer.forward(x);
-            if i < last {
-                x = relu(x);
-            }
-        }
-        x.tanh().mul_scalar(self.max_action)
+        self.net.forward(states).tanh().mul_scalar(self.max_action)
     }
 
     pub fn max_action(&self) -> f64 {
@@ -99,7 +87,7 @@ mod tests {
             .with_hidden_layers(3)
             .with_max_action(0.5)
             .init(&device);
-        assert_eq!(actor.layers.len(), 4);
+        assert_eq!(actor.net.depth(), 4);
         assert_eq!(
             actor.num_params(),
             (3 * 8 + 8) + 2 * (8 * 8 + 8) + (8 * 2 + 2)

@@ -1,5 +1,5 @@
 //! qtbench agents in burn: the Q-value regularised transformer (QT), the baselines that share
-//! its code (DT, BC, QDT's relabelled DT), CQL and TD3+BC.
+//! its code (DT, BC, QDT's relabelled DT), CQL, IQL and TD3+BC.
 //!
 //! The agent knows environments only through [`qtbench_envs::Env`] and data only through
 //! [`qtbench_datasets::Dataset`].
@@ -17,9 +17,12 @@ pub mod devices;
 pub mod diagnostics;
 pub mod dropout;
 pub mod eval;
+pub mod gaussian_actor;
 pub mod gpt_block;
 pub mod grad_clip;
 pub mod grad_sum;
+pub mod iql;
+pub mod mlp;
 pub mod presets;
 pub mod qdt;
 pub mod qt;
@@ -30,6 +33,7 @@ pub mod targets;
 pub mod td3_bc;
 pub mod threads;
 pub mod transitions;
+pub mod value_network;
 
 pub use allocator::keep_freed_tensor_memory;
 pub use cql::{CqlConfig, CqlMetrics, CqlTrainer};
@@ -37,6 +41,7 @@ pub use deterministic_actor::{DeterministicActor, StatePolicy};
 pub use devices::DeviceChoice;
 pub use diagnostics::{CriticProbe, CriticReport};
 pub use eval::{evaluate, evaluate_actor, EvalConfig, EvalResult};
+pub use iql::{IqlConfig, IqlMetrics, IqlTrainer};
 pub use qt::{Method, QtConfig, QtTrainer, Selection, StepMetrics};
 pub use sampler::{SamplerConfig, StateNormalizer, WindowBatch, WindowSampler};
 pub use td3_bc::{Td3BcConfig, Td3BcMetrics, Td3BcTrainer};

@@ -3,6 +3,7 @@
 use qtbench_datasets::{Manifest, RewardRelabel};
 
 use crate::cql::CqlConfig;
+use crate::iql::IqlConfig;
 use crate::td3_bc::Td3BcConfig;
 
 /// The task-specific part of a QT configuration.
@@ -113,6 +114,26 @@ fn dense_task_hyperparameters(manifest: &Manifest) -> TaskHyperparameters {
         rtg_scale: 10.0,
         rtg_targets: vec![300.0, 200.0, 150.0, 100.0, 50.0, 20.0],
         delayed_reward,
+    }
+}
+
+/// IQL's configuration for the dataset of `manifest`: CORL's configs by body and data kind
+/// (maze2d and most locomotion: the Gaussian actor, τ′ 5e-3; hopper medium and medium-replay:
+/// the deterministic actor, normalised rewards, τ′ 1e-3; hopper medium-expert: β 6 and the
+/// expectile 0.5), and in delayed-reward data every episode end as terminal.
+pub fn iql_hyperparameters(manifest: &Manifest) -> IqlConfig {
+    let delayed = dense_task_hyperparameters(manifest).delayed_reward;
+    let config = IqlConfig::new().with_delayed_reward(delayed);
+    let id = manifest.dataset.as_str();
+    if !id.starts_with("hopper") {
+        config
+    } else if id.contains("-medium-expert") {
+        config.with_beta(6.0).with_expectile(0.5)
+    } else {
+        config
+            .with_deterministic(true)
+            .with_normalize_reward(true)
+            .with_tau(0.001)
     }
 }
 

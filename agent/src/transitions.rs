@@ -67,6 +67,11 @@ impl TransitionSampler {
         }
     }
 
+    /// Every reward times `factor` (CORL's reward normalisation for IQL on the hopper data).
+    pub fn scale_rewards(&mut self, factor: f32) {
+        self.rewards.iter_mut().for_each(|r| *r *= factor);
+    }
+
     pub fn normalizer(&self) -> &StateNormalizer {
         &self.normalizer
     }

@@ -4,7 +4,7 @@
 mod common;
 
 use burn::tensor::{Device, Tensor, TensorData};
-use common::{flat, per_param};
+use common::{chain, flat, per_param};
 use qtbench_agent::cql::{conservative_gap, penalty_candidates};
 use qtbench_agent::qdt::{relabel_returns, state_values};
 use qtbench_agent::{
@@ -77,26 +77,6 @@ fn the_penalty_is_the_importance_weighted_logsumexp_less_the_data_q() {
             "importance {importance}, T {temperature}: {gap} vs {expected}"
         );
     }
-}
-
-/// A deterministic chain: state i/len of `len` steps, reward 1 per step whatever the action,
-/// terminal at the end; `episodes` copies. The behaviour's actions spread over [0.2, 0.8] (a
-/// single repeated action would leave the entropy-seeking policy no data to stay on).
-fn chain(len: usize, episodes: usize) -> Transitions {
-    let mut data = Transitions::new(1, 1);
-    for e in 0..episodes {
-        for t in 0..len {
-            data.observations.push(t as f32 / len as f32);
-            data.next_observations.push((t + 1) as f32 / len as f32);
-            let spread = ((e * len + t) as f32 * 0.618_034).fract();
-            data.actions.push(0.2 + 0.6 * spread);
-            data.rewards.push(1.0);
-            data.terminals.push(t + 1 == len);
-            data.timeouts.push(false);
-            data.goal_switches.push(false);
-        }
-    }
-    data
 }
 
 fn small(steps: usize) -> CqlConfig {

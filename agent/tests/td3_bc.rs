@@ -4,33 +4,13 @@
 mod common;
 
 use burn::tensor::{Device, Tensor, TensorData};
-use common::{flat, on_threads};
+use common::{chain, flat, on_threads};
 use qtbench_agent::{StatePolicy, Td3BcConfig, Td3BcTrainer, TransitionBatch, TransitionSampler};
-use qtbench_datasets::Transitions;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 fn t2(v: &[f32], rows: usize, cols: usize) -> Tensor<2> {
     Tensor::from_data(TensorData::new(v.to_vec(), [rows, cols]), &Device::flex())
-}
-
-/// A deterministic chain: state i/len of `len` steps, reward 1 per step whatever the action,
-/// terminal at the end; `episodes` copies, the behaviour's actions spread over [0.2, 0.8].
-fn chain(len: usize, episodes: usize) -> Transitions {
-    let mut data = Transitions::new(1, 1);
-    for e in 0..episodes {
-        for t in 0..len {
-            data.observations.push(t as f32 / len as f32);
-            data.next_observations.push((t + 1) as f32 / len as f32);
-            let spread = ((e * len + t) as f32 * 0.618_034).fract();
-            data.actions.push(0.2 + 0.6 * spread);
-            data.rewards.push(1.0);
-            data.terminals.push(t + 1 == len);
-            data.timeouts.push(false);
-            data.goal_switches.push(false);
-        }
-    }
-    data
 }
 
 fn small() -> Td3BcConfig {

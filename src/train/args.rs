@@ -6,11 +6,11 @@ use std::path::PathBuf;
 use anyhow::{bail, Result};
 use clap::{Parser, ValueEnum};
 use qtbench_agent::presets::{
-    cql_hyperparameters, is_locomotion, task_hyperparameters, td3bc_hyperparameters,
-    SMALL_DENSE_LOCOMOTION_ETA, SMALL_LOCOMOTION_CRITIC_HIDDEN,
+    cql_hyperparameters, iql_hyperparameters, is_locomotion, task_hyperparameters,
+    td3bc_hyperparameters, SMALL_DENSE_LOCOMOTION_ETA, SMALL_LOCOMOTION_CRITIC_HIDDEN,
 };
 use qtbench_agent::targets::TargetKind;
-use qtbench_agent::{CqlConfig, DeviceChoice, Method, QtConfig, Selection, Td3BcConfig};
+use qtbench_agent::{CqlConfig, DeviceChoice, IqlConfig, Method, QtConfig, Selection, Td3BcConfig};
 use qtbench_datasets::Manifest;
 use serde::{de::DeserializeOwned, Serialize};
 
@@ -30,6 +30,8 @@ pub(crate) enum Algorithm {
     /// TD3 with behaviour cloning (CORL's).
     #[value(name = "td3bc")]
     Td3Bc,
+    /// Implicit Q-learning (CORL's).
+    Iql,
 }
 
 impl Algorithm {
@@ -41,6 +43,7 @@ impl Algorithm {
             Algorithm::Cql => "cql",
             Algorithm::Qdt => "qdt",
             Algorithm::Td3Bc => "td3bc",
+            Algorithm::Iql => "iql",
         }
     }
 
@@ -50,7 +53,7 @@ impl Algorithm {
             Algorithm::Qt => Some(Method::Qt),
             Algorithm::Dt | Algorithm::Qdt => Some(Method::Dt),
             Algorithm::Bc => Some(Method::Bc),
-            Algorithm::Cql | Algorithm::Td3Bc => None,
+            Algorithm::Cql | Algorithm::Td3Bc | Algorithm::Iql => None,
         }
     }
 }
@@ -88,7 +91,7 @@ pub struct Args {
     /// the device; results are reproducible per device and seed.
     #[arg(long, default_value = "cpu")]
     pub(crate) device: DeviceChoice,
-    /// qt, dt, bc, cql, qdt or td3bc. DT and BC (and QDT's DT) train as the Decision Transformer
+    /// qt, dt, bc, cql, qdt, td3bc or iql. DT and BC (and QDT's DT) train as the Decision Transformer
     /// paper does: AdamW lr 1e-4, weight decay 1e-4, grad-norm clip 0.25, linear warm-up over
     /// 10k steps (a tenth of the run below 100k steps), then a constant rate. QT: the official
     /// code's Adam (coupled L2 1e-4) at 3e-4 on the official cosine (T_max 500k steps, stepped
@@ -97,15 +100,17 @@ pub struct Args {
     /// version with action gap 5, as CORL's maze2d configs). QDT: a CQL run (cached, see
     /// --cache-dir), returns-to-go relabelled with its value, then DT. TD3+BC: CORL's
     /// `td3_bc.py` (α 2.5, lr 3e-4, target noise 0.2 clipped at 0.5, the actor and targets
-    /// every 2nd step, τ 5e-3).
+    /// every 2nd step, τ 5e-3). IQL: CORL's `iql.py` (expectile 0.7, β 3 with weights clipped
+    /// at 100, lr 3e-4 with the actor's cosine schedule, τ 5e-3; its per-dataset configs, e.g.
+    /// hopper's deterministic actor).
     #[arg(long, value_enum, default_value = "qt")]
     pub(crate) method: Algorithm,
     /// Network sizes; small on the locomotion bodies: QT's critics 3×256 (as the quick
     /// tables); CQL small: 3×64 actor and critics, batch 64; CQL paper: CORL's 3×256, batch 256;
-    /// TD3+BC small: 2×64, batch 64; TD3+BC paper: CORL's 2×256, batch 256.
+    /// TD3+BC and IQL small: 2×64, batch 64; paper: CORL's 2×256, batch 256.
     #[arg(long, value_enum, default_value = "small")]
     pub(crate) preset: Preset,
-    /// Gradient steps [default: 50000 with --preset paper (CQL, TD3+BC: CORL's 1M), 5000 with
+    /// Gradient steps [default: 50000 with --preset paper (CQL, TD3+BC, IQL: CORL's 1M), 5000 with
     /// small].
     #[arg(long)]
     pub(crate) steps: Option<usize>,
@@ -302,7 +307,27 @@ pub(crate) fn td3bc_config_from(args: &Args, manifest: &Manifest) -> Result<Td3B
     Ok(config)
 }
 
-/// A Markovian method (CQL, TD3+BC) refuses the transformer's flags by name.
+/// IQL's configuration: CORL's configs for the dataset, the preset's sizes, then the flags that
+/// apply to it. Transformer flags are refused.
+pub(crate) fn iql_config_from(args: &Args, manifest: &Manifest) -> Result<IqlConfig> {
+    refuse_transformer_flags(args)?;
+    let mut config = iql_hyperparameters(manifest).with_seed(args.seed);
+    config = match args.preset {
+        Preset::Paper => config,
+        Preset::Small => config.with_hidden(64).with_batch_size(64).with_steps(5_000),
+    };
+    if let Some(v) = args.steps {
+        config = config.with_steps(v);
+    }
+    if let Some(v) = args.batch_size {
+        config = config.with_batch_size(v);
+    }
+    config = apply_overrides(config, &args.overrides)?;
+    config.validate().map_err(invalid)?;
+    Ok(config)
+}
+
+/// A Markovian method (CQL, TD3+BC, IQL) refuses the transformer's flags by name.
 fn refuse_transformer_flags(args: &Args) -> Result<()> {
     let qt_only = [
         ("--eta", args.eta.is_some()),

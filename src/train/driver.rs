@@ -21,7 +21,7 @@ use super::learner::Learner;
 pub(crate) struct RunSummary {
     pub(crate) dataset: String,
     pub(crate) env_id: String,
-    /// qt, dt, bc, cql, qdt or td3bc.
+    /// qt, dt, bc, cql, qdt, td3bc or iql.
     pub(crate) method: Option<String>,
     pub(crate) seed: u64,
     pub(crate) steps: usize,

@@ -10,8 +10,8 @@ use qtbench_agent::critic::TwinCritic;
 use qtbench_agent::presets::task_hyperparameters;
 use qtbench_agent::{
     evaluate, evaluate_actor, CqlConfig, CqlTrainer, CriticProbe, CriticReport, EvalConfig,
-    EvalResult, Method, QtConfig, QtTrainer, Selection, StatePolicy, Td3BcConfig, Td3BcTrainer,
-    TransitionBatch, TransitionSampler, WindowSampler,
+    EvalResult, IqlConfig, IqlTrainer, Method, QtConfig, QtTrainer, Selection, StatePolicy,
+    Td3BcConfig, Td3BcTrainer, TransitionBatch, TransitionSampler, WindowSampler,
 };
 use qtbench_datasets::{Dataset, Manifest};
 use rand::SeedableRng;
@@ -234,7 +234,23 @@ impl Learner for TransformerLearner {
     }
 }
 
-/// What a Markovian method (CQL, TD3+BC) trains and is judged on, whatever its networks: the
+/// A trainer resumed from the checkpoint in `ckpt_dir` (with the run summary it carries) or,
+/// without one or with `restart`, started afresh.
+fn resume_or_start<T>(
+    ckpt_dir: &Path,
+    restart: bool,
+    load: impl FnOnce() -> Result<(T, RunSummary), checkpoint::CheckpointError>,
+    start: impl FnOnce() -> T,
+) -> Result<(T, Option<RunSummary>)> {
+    if ckpt_dir.exists() && !restart {
+        let (trainer, summary) = load()?;
+        Ok((trainer, Some(summary)))
+    } else {
+        Ok((start(), None))
+    }
+}
+
+/// What a Markovian method (CQL, TD3+BC, IQL) trains and is judged on, whatever its networks: the
 /// dataset's single transitions, the evaluation protocol every method shares, and the critic
 /// probe on the windows QT's small preset probes (each position one state), so its numbers sit
 /// beside QT's.
@@ -322,12 +338,12 @@ impl CqlLearner {
             dataset.manifest.observation_dim,
             dataset.manifest.action_dim,
         );
-        let (trainer, summary) = if ckpt_dir.exists() && !restart {
-            let (trainer, summary) = checkpoint::load_cql(config, s, a, device, ckpt_dir)?;
-            (trainer, Some(summary))
-        } else {
-            (CqlTrainer::new(config.clone(), s, a, device), None)
-        };
+        let (trainer, summary) = resume_or_start(
+            ckpt_dir,
+            restart,
+            || checkpoint::load_cql(config, s, a, device, ckpt_dir),
+            || CqlTrainer::new(config.clone(), s, a, device),
+        )?;
         let data = TransitionData::new(
             dataset,
             config.delayed_reward,
@@ -411,12 +427,12 @@ impl Td3BcLearner {
             dataset.manifest.observation_dim,
             dataset.manifest.action_dim,
         );
-        let (trainer, summary) = if ckpt_dir.exists() && !restart {
-            let (trainer, summary) = checkpoint::load_td3bc(config, s, a, device, ckpt_dir)?;
-            (trainer, Some(summary))
-        } else {
-            (Td3BcTrainer::new(config.clone(), s, a, device), None)
-        };
+        let (trainer, summary) = resume_or_start(
+            ckpt_dir,
+            restart,
+            || checkpoint::load_td3bc(config, s, a, device, ckpt_dir),
+            || Td3BcTrainer::new(config.clone(), s, a, device),
+        )?;
         let data = TransitionData::new(
             dataset,
             config.delayed_reward,
@@ -469,6 +485,96 @@ impl Learner for Td3BcLearner {
 
     fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()> {
         Ok(checkpoint::save_td3bc(&self.trainer, summary, dir)?)
+    }
+}
+
+/// IQL on single transitions (rewards scaled as CORL's config for the dataset says).
+pub(crate) struct IqlLearner {
+    trainer: IqlTrainer,
+    data: TransitionData,
+}
+
+impl IqlLearner {
+    pub(crate) fn open(
+        config: &IqlConfig,
+        dataset: &Dataset,
+        episodes: usize,
+        ckpt_dir: &Path,
+        restart: bool,
+        device: &Device,
+    ) -> Result<(Self, Option<RunSummary>)> {
+        let (s, a) = (
+            dataset.manifest.observation_dim,
+            dataset.manifest.action_dim,
+        );
+        let (trainer, summary) = resume_or_start(
+            ckpt_dir,
+            restart,
+            || checkpoint::load_iql(config, s, a, device, ckpt_dir),
+            || IqlTrainer::new(config.clone(), s, a, device),
+        )?;
+        let mut data = TransitionData::new(
+            dataset,
+            config.delayed_reward,
+            config.discount,
+            config.seed,
+            episodes,
+            device,
+        );
+        if config.normalize_reward {
+            data.sampler
+                .scale_rewards(qtbench_agent::iql::reward_scale(&dataset.transitions));
+        }
+        Ok((Self { trainer, data }, summary))
+    }
+}
+
+impl Learner for IqlLearner {
+    fn step(&self) -> usize {
+        self.trainer.step
+    }
+
+    fn train_step(&mut self) -> StepReport {
+        let config = &self.trainer.config;
+        let batch = self
+            .data
+            .batch(config.seed, self.trainer.step, config.batch_size);
+        let m = self.trainer.train_step(&batch);
+        StepReport {
+            metrics: serde_json::to_value(m).expect("serialisable"),
+            message: format!(
+                "V {:.2} Q {:.2} adv {:.3} w {:.2} (clipped {:.0} %) actor {:.3}",
+                m.mean_v,
+                m.mean_q,
+                m.mean_advantage,
+                m.mean_weight,
+                100.0 * m.clipped_weights,
+                m.actor_loss
+            ),
+            scalars: vec![
+                ("train/value_loss", m.value_loss),
+                ("train/q_loss", m.q_loss),
+                ("train/actor_loss", m.actor_loss),
+                ("train/mean_v", m.mean_v),
+                ("train/mean_q", m.mean_q),
+                ("train/mean_advantage", m.mean_advantage),
+                ("train/mean_weight", m.mean_weight),
+            ],
+        }
+    }
+
+    fn evaluate(&self, on_step: &mut dyn FnMut(usize, &[Vec<f32>])) -> Result<EvalResult> {
+        self.data
+            .evaluate(&self.trainer.inference_models().0, on_step)
+    }
+
+    fn diagnose(&self) -> Option<Diagnostic> {
+        let (actor, critic) = self.trainer.inference_models();
+        Some(self.data.diagnose(&actor, &critic))
+    }
+
+    fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()> {
+        Ok(checkpoint::save_iql(&self.trainer, summary, dir)?)
     }
 }
 

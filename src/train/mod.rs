@@ -1,4 +1,4 @@
-//! `train`: train QT, DT, BC, CQL, QDT or TD3+BC on a dataset and evaluate it in the dataset's
+//! `train`: train QT, DT, BC, CQL, QDT, TD3+BC or IQL on a dataset and evaluate it in the dataset's
 //! environment. Every method runs through the same loop (`driver::drive`): the same evaluation
 //! protocol and seeds, JSON-lines log, checkpoints, resume and `result.json`.
 
@@ -95,27 +95,32 @@ pub fn run(args: Args) -> Result<()> {
         return Ok(());
     }
 
+    // TD3+BC and IQL: the loop's plan for a Markovian method.
+    let markovian = |label: &str, config: serde_json::Value, steps: usize| RunPlan {
+        out: &out,
+        label: format!("{label} {}", manifest.dataset),
+        steps,
+        eval_every: args.eval_every.unwrap_or((steps / 5).max(1)),
+        config,
+        extra: serde_json::json!({ "device": args.device.to_string() }),
+        record: args.record.as_deref(),
+        rtg_targets: Vec::new(),
+    };
+    let (ckpt, episodes) = (out.join("checkpoint"), args.eval_episodes);
     if args.method == Algorithm::Td3Bc {
         let config = td3bc_config_from(&args, &manifest)?;
-        let (mut learner, resumed) = Td3BcLearner::open(
-            &config,
-            &dataset,
-            args.eval_episodes,
-            &out.join("checkpoint"),
-            args.restart,
-            &device,
-        )
-        .with_context(|| resume_hint(&out))?;
-        let plan = RunPlan {
-            out: &out,
-            label: format!("TD3+BC {}", manifest.dataset),
-            steps: config.steps,
-            eval_every: args.eval_every.unwrap_or((config.steps / 5).max(1)),
-            config: serde_json::to_value(&config)?,
-            extra: serde_json::json!({ "device": args.device.to_string() }),
-            record: args.record.as_deref(),
-            rtg_targets: Vec::new(),
-        };
+        let (mut learner, resumed) =
+            Td3BcLearner::open(&config, &dataset, episodes, &ckpt, args.restart, &device)
+                .with_context(|| resume_hint(&out))?;
+        let plan = markovian("TD3+BC", serde_json::to_value(&config)?, config.steps);
+        return train_to_end(&mut learner, resumed, &plan, &args, &manifest, config.seed);
+    }
+    if args.method == Algorithm::Iql {
+        let config = iql_config_from(&args, &manifest)?;
+        let (mut learner, resumed) =
+            IqlLearner::open(&config, &dataset, episodes, &ckpt, args.restart, &device)
+                .with_context(|| resume_hint(&out))?;
+        let plan = markovian("IQL", serde_json::to_value(&config)?, config.steps);
         return train_to_end(&mut learner, resumed, &plan, &args, &manifest, config.seed);
     }
 

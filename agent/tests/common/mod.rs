@@ -100,3 +100,23 @@ pub fn subnormal_product(device: &burn::tensor::Device) -> Vec<f32> {
     let small = Tensor::<2>::from_data(TensorData::new(vec![1.0 / 128.0; n * n], [n, n]), device);
     tiny.matmul(small).into_data().try_to_vec::<f32>().unwrap()
 }
+
+/// A deterministic chain: state i/len of `len` steps, reward 1 per step whatever the action,
+/// terminal at the end; `episodes` copies. The behaviour's actions spread over [0.2, 0.8] (a
+/// single repeated action would leave an entropy-seeking policy no data to stay on).
+pub fn chain(len: usize, episodes: usize) -> qtbench_datasets::Transitions {
+    let mut data = qtbench_datasets::Transitions::new(1, 1);
+    for e in 0..episodes {
+        for t in 0..len {
+            data.observations.push(t as f32 / len as f32);
+            data.next_observations.push((t + 1) as f32 / len as f32);
+            let spread = ((e * len + t) as f32 * 0.618_034).fract();
+            data.actions.push(0.2 + 0.6 * spread);
+            data.rewards.push(1.0);
+            data.terminals.push(t + 1 == len);
+            data.timeouts.push(false);
+            data.goal_switches.push(false);
+        }
+    }
+    data
+}
