@@ -48,53 +48,19 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 torch.set_num_threads(args.threads)
-from corl_module import import_corl_cql  # noqa: E402
+from corl_module import import_corl_cql, load_transitions, resized_linear  # noqa: E402
 
 cql = import_corl_cql(args.corl)
 
 cql.set_seed(args.seed)
-data = np.load(f"{args.data}/data.npz")
-with open(f"{args.data}/manifest.json") as f:
-    manifest = json.load(f)
-delayed = manifest.get("reward_relabel") == "delayed" or manifest["env_id"].endswith("-delayed")
-maze = manifest["env_id"].startswith("maze2d-")
-obs, act, rew = data["observations"], data["actions"], data["rewards"].astype(np.float64)
-terminals, timeouts = data["terminals"].astype(bool), data["timeouts"].astype(bool)
-dones = terminals | timeouts if delayed else terminals
-mean, std = obs.mean(0), obs.std(0) + 1e-6  # qtbench's normaliser (DT's ε)
-state_dim, action_dim = obs.shape[1], act.shape[1]
-
-# Trajectories as qtbench's probe sees them, and the discounted return to each one's end.
-ends = terminals | timeouts
-if maze and not delayed:
-    ends = ends | data["goal_switches"].astype(bool)
-ends[-1] = True
-mc = np.zeros(len(rew))
-ends_terminal = np.zeros(len(rew), dtype=bool)
-running, terminal = 0.0, False
-for t in reversed(range(len(rew))):
-    if ends[t]:
-        running, terminal = 0.0, bool(terminals[t] or (delayed and timeouts[t]))
-    running = rew[t] + 0.99 * running
-    mc[t], ends_terminal[t] = running, terminal
+d = load_transitions(args.data)
+state_dim, action_dim = d.state_dim, d.action_dim
 
 # CORL's classes at the chosen width: its 256-wide layers become --hidden wide.
-linear = torch.nn.Linear
-
-
-class Resized(linear):
-    def __init__(self, d_in, d_out, *rest, **kw):
-        def width(d):
-            return args.hidden if d == 256 else d
-
-        super().__init__(width(d_in), width(d_out), *rest, **kw)
-
-
-torch.nn.Linear = Resized
-q1 = cql.FullyConnectedQFunction(state_dim, action_dim, True, 3)
-q2 = cql.FullyConnectedQFunction(state_dim, action_dim, True, 3)
-actor = cql.TanhGaussianPolicy(state_dim, action_dim, 1.0, orthogonal_init=True)
-torch.nn.Linear = linear
+with resized_linear(args.hidden):
+    q1 = cql.FullyConnectedQFunction(state_dim, action_dim, True, 3)
+    q2 = cql.FullyConnectedQFunction(state_dim, action_dim, True, 3)
+    actor = cql.TanhGaussianPolicy(state_dim, action_dim, 1.0, orthogonal_init=True)
 learner = cql.ContinuousCQL(
     critic_1=q1, critic_1_optimizer=torch.optim.Adam(q1.parameters(), args.qf_lr),
     critic_2=q2, critic_2_optimizer=torch.optim.Adam(q2.parameters(), args.qf_lr),
@@ -112,15 +78,15 @@ def tensor(x):
     return torch.tensor(np.asarray(x), dtype=torch.float32)
 
 
-states, next_states = tensor((obs - mean) / std), tensor((data["next_observations"] - mean) / std)
-actions, rewards, done = tensor(act), tensor(rew[:, None]), tensor(dones[:, None])
-probe = np.random.default_rng(0x5EED_C817).choice(len(rew), size=args.probe_states, replace=False)
+states, next_states = tensor(d.states), tensor(d.next_states)
+actions, rewards, done = tensor(d.actions), tensor(d.rewards[:, None]), tensor(d.dones[:, None])
+probe = np.random.default_rng(0x5EED_C817).choice(len(d.rewards), size=args.probe_states, replace=False)
 fields = ["average_qf1", "cql_q1_current_actions", "cql_q1_next_actions", "cql_q1_rand",
           "cql_qf1_diff", "alpha_prime", "alpha", "policy_loss", "qf1_loss"]
 history = {k: [] for k in fields}
 start = time.time()
 for step in range(1, args.steps + 1):
-    idx = np.random.randint(0, len(rew), size=args.batch)
+    idx = np.random.randint(0, len(d.rewards), size=args.batch)
     logged = learner.train([states[idx], actions[idx], rewards[idx], next_states[idx], done[idx]])
     for k in fields:
         history[k].append(float(logged.get(k, 0.0)))
@@ -135,8 +101,8 @@ for step in range(1, args.steps + 1):
         def min_q(x):
             return torch.minimum(q1(s, x), q2(s, x)).numpy().astype(np.float64)
 
-        q_data, returns = min_q(a), mc[probe]
-        exact = ends_terminal[probe]
+        q_data, returns = min_q(a), d.mc[probe]
+        exact = d.ends_terminal[probe]
         line["probe"] = {
             "q_data": q_data.mean(),
             "q_policy": min_q(policy_actions).mean(),

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The anchors' Python side, outside the project: a venv with PyTorch, transformers 4.27.4 (the
-# official QT code's), MuJoCo and Gymnasium, plus checkouts of charleshsc/QT and CORL's cql.py.
+# official QT code's), MuJoCo and Gymnasium, plus checkouts of charleshsc/QT and CORL's cql.py, td3_bc.py and iql.py.
 #   QT_SOURCE=<clone or git dir of charleshsc/QT> CORL_SOURCE=<clone or git dir of CORL> \
 #     bash scripts/anchors/setup.sh            # prints the root (default ~/.cache/qtbench-anchors)
 # Idempotent; then: cargo run --release --bin bench -- --anchors <root>/venv/bin/python train
