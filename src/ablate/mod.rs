@@ -285,6 +285,9 @@ mod tests {
         );
         let paper = preset("paper").unwrap();
         assert_eq!(paper.schedule("cql").steps, 1_000_000);
+        // IQL and TD3+BC: CORL's 1M steps too, so the same 30k at quick.
+        assert_eq!(quick.schedule("iql"), quick.schedule("cql"));
+        assert_eq!(quick.schedule("td3bc").steps, 30_000);
         assert_eq!(paper.schedule("qt").steps, 100_000);
         // An override of the steps moves every method's budget with it.
         let longer = quick.with_overrides(&["steps=5000".into()]).unwrap();

@@ -44,11 +44,11 @@ pub const PRESET_NAMES: [&str; 3] = ["smoke", "quick", "paper"];
 pub const TRANSFORMER_REFERENCE_STEPS: usize = 100_000;
 
 /// Gradient steps of `method`'s reference run, what its reference implementation trains:
-/// the paper's 100k for the transformers (QT, DT, BC; QDT's DT), CORL's 1M for CQL. QDT's
-/// CQL stage is a CQL run ([`Preset::cql_stage_schedule`]).
+/// the paper's 100k for the transformers (QT, DT, BC; QDT's DT), CORL's 1M for CQL, IQL and
+/// TD3+BC. QDT's CQL stage is a CQL run ([`Preset::cql_stage_schedule`]).
 pub fn reference_steps(method: &str) -> usize {
     match method {
-        "cql" => 1_000_000,
+        "cql" | "iql" | "td3bc" => 1_000_000,
         _ => TRANSFORMER_REFERENCE_STEPS,
     }
 }
@@ -157,7 +157,7 @@ impl Preset {
         let percent = percent.trim_end_matches('0').trim_end_matches('.');
         format!(
             "every method trains {percent:.3}% of its reference budget: QT, DT, BC and QDT's DT {} steps (of the paper's 100k), \
-             CQL and QDT's CQL stage {} steps (of CORL's 1M), evaluated every {} and {} steps respectively",
+             CQL, QDT's CQL stage, IQL and TD3+BC {} steps (of CORL's 1M), evaluated every {} and {} steps respectively",
             self.schedule("qt").steps,
             self.schedule("cql").steps,
             self.schedule("qt").eval_every,

@@ -556,7 +556,7 @@ mod tests {
         // One seed raised a quarter: not DT's. A record without the field says nothing.
         assert!(!line("medium").contains("≡ DT"), "{md}");
         assert!(!line("large").contains("≡ DT"), "{md}");
-        assert!(md.contains("CQL and QDT's CQL stage 30000 steps"), "{md}");
+        assert!(md.contains("CQL, QDT's CQL stage, IQL and TD3+BC 30000 steps"), "{md}");
         assert!(md.contains("QT, DT, BC and QDT's DT 3000 steps"), "{md}");
         assert!(md.contains("3% of its reference budget"), "{md}");
     }
