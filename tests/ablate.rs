@@ -291,6 +291,23 @@ fn tuning_runs(script: &str) -> std::collections::BTreeSet<String> {
 }
 
 #[test]
+fn tuning_batch_sh_pairs_every_run_and_uses_only_tuning_seeds() {
+    let runs = tuning_runs("tuning-batch.sh");
+    assert_eq!(
+        runs.len(),
+        60,
+        "5 datasets × 2 methods × 2 batches × 3 seeds"
+    );
+    // The rule pairs each batch-256 run with the batch-64 run of its dataset and seed.
+    for name in runs.iter().filter(|n| n.contains("-b256-")) {
+        assert!(
+            runs.contains(&name.replace("-b256-", "-b64-")),
+            "{name} has no partner"
+        );
+    }
+}
+
+#[test]
 fn tuning_curves_sh_names_its_runs_and_uses_only_tuning_seeds() {
     assert_eq!(
         tuning_runs("tuning-curves.sh").len(),

@@ -62,9 +62,9 @@ pub enum Action {
         dir: PathBuf,
         /// Also compare two variants seed by seed (labels as curves.md names them, e.g.
         /// `--paired cql-corl cql-d3rlpy`): CHALLENGER − BASE at the last evaluation, pooled over
-        /// the mazes and over the bodies, appended to curves.md.
-        #[arg(long, num_args = 2, value_names = ["BASE", "CHALLENGER"])]
-        paired: Option<Vec<String>>,
+        /// the mazes and over the bodies, appended to curves.md. Repeatable.
+        #[arg(long, num_args = 2, value_names = ["BASE", "CHALLENGER"], action = clap::ArgAction::Append)]
+        paired: Vec<String>,
     },
     /// Anything else: refused with the list of tables.
     #[command(external_subcommand)]
@@ -145,7 +145,7 @@ pub fn run(args: &Args) -> Result<()> {
     let table_named = |name: &str| plan::table(name).map_err(|e| anyhow!(e));
     match &args.command {
         Action::List { table } => listing::list(&options.results, table.as_deref(), &preset),
-        Action::Curves { dir, paired } => listing::write_curves(Path::new(dir), paired.as_deref()),
+        Action::Curves { dir, paired } => listing::write_curves(Path::new(dir), paired),
         Action::Unknown(words) => {
             let name = words.first().map_or("", String::as_str);
             Err(anyhow!(

@@ -135,12 +135,13 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
 }
 
 /// DIR/curves.md and DIR/curves-<dataset>.svg from the `train` runs under DIR.
-pub(crate) fn write_curves(dir: &Path, paired: Option<&[String]>) -> Result<()> {
+pub(crate) fn write_curves(dir: &Path, paired: &[String]) -> Result<()> {
     use crate::ablate::curves;
     let runs = curves::read_runs(dir).map_err(|e| anyhow!(e))?;
     let all = curves::aggregate(&runs);
     let mut text = curves::markdown(&all);
-    if let Some([base, challenger]) = paired {
+    for pair in paired.chunks_exact(2) {
+        let (base, challenger) = (&pair[0], &pair[1]);
         let comparison = curves::paired(&runs, base, challenger).map_err(|e| anyhow!(e))?;
         let section = comparison.markdown();
         print!("{section}");
