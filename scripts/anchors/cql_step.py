@@ -31,6 +31,7 @@ import torch  # noqa: E402
 
 torch.set_num_threads(args.threads)
 torch.manual_seed(0)
+from step_clock import ms_per_step, wait  # noqa: E402
 from corl_module import import_corl_cql  # noqa: E402
 
 cql = import_corl_cql(args.corl)
@@ -51,40 +52,18 @@ learner = cql.ContinuousCQL(
     cql_alpha=10.0, cql_max_target_backup=False, cql_clip_diff_min=-np.inf,
     cql_clip_diff_max=np.inf, device=str(device))
 
-
-def transitions():
-    """(s, a, r, s', done) as CORL's replay buffer returns them."""
-    tensors = [torch.randn(batch, state_dim), torch.rand(batch, action_dim) * 2 - 1,
-               torch.rand(batch, 1), torch.randn(batch, state_dim), torch.zeros(batch, 1)]
-    return [t.to(device) for t in tensors]
-
-
-def wait():
-    """Waits for the GPU's queue, so the clock measures the work and not its launch."""
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
-for _ in range(3):
-    learner.train(transitions())
-batches = [transitions() for _ in range(args.steps)]
-wait()
-start = time.perf_counter()
-for b in batches:
-    learner.train(b)
-wait()
-ms = (time.perf_counter() - start) * 1e3 / args.steps
+ms = ms_per_step(learner, device, (batch, state_dim, action_dim), args.steps, warmup=3)
 
 m, k, n = 31 * batch, 256, 256
 x, w = torch.ones(m, k, device=device), torch.ones(k, n, device=device)
 best = float("inf")
 with torch.no_grad():
     for _ in range(5):
-        wait()
+        wait(device)
         start = time.perf_counter()
         for _ in range(10):
             x @ w
-        wait()
+        wait(device)
         best = min(best, (time.perf_counter() - start) / 10)
 name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
 print(json.dumps({"anchor": "corl-cql", "torch": torch.__version__, "device": name,

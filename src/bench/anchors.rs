@@ -112,6 +112,24 @@ impl Anchors {
                 number(&value, script, "ms_per_step")?,
                 value["gemm_gflops"].as_f64(),
             ))
+        } else if config == "td3bc" || config == "iql" {
+            let corl = self.root.join("CORL").display().to_string();
+            self.run(
+                "markovian_step.py",
+                &[
+                    "--corl".into(),
+                    corl,
+                    "--method".into(),
+                    config.into(),
+                    "--threads".into(),
+                    t,
+                    "--device".into(),
+                    device.clone(),
+                ],
+                threads,
+                "ms_per_step",
+            )
+            .map(|ms| (ms, None))
         } else {
             let qt = self.root.join("QT").display().to_string();
             self.run(

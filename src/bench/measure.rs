@@ -5,8 +5,9 @@ use std::time::Instant;
 
 use anyhow::Result;
 use qtbench_agent::{
-    evaluate, CqlConfig, CqlTrainer, DeviceChoice, EvalConfig, Method, QtConfig, QtTrainer,
-    SamplerConfig, Selection, StateNormalizer, TransitionSampler, WindowSampler,
+    evaluate, CqlConfig, CqlTrainer, DeviceChoice, EvalConfig, IqlConfig, IqlTrainer, Method,
+    QtConfig, QtTrainer, SamplerConfig, Selection, StateNormalizer, Td3BcConfig, Td3BcTrainer,
+    TransitionSampler, WindowSampler,
 };
 use qtbench_envs::maze2d::{implicit_damped_velocity, ACTUATOR_GEAR, DT, LAYOUT_NAMES, MAX_SPEED};
 use qtbench_envs::{make_maze2d, Env};
@@ -200,7 +201,7 @@ pub(crate) fn bench_config(name: &str) -> Result<QtConfig> {
     let (hidden, layers, context) = match name {
         "a" => (128, 3, 20),
         "b" => (64, 2, 10),
-        other => anyhow::bail!("unknown config `{other}`; known: a, b, paper, cql"),
+        other => anyhow::bail!("unknown config `{other}`; known: a, b, paper, cql, td3bc, iql"),
     };
     Ok(QtConfig::cpu_small(Method::Qt)
         .with_hidden(hidden)
@@ -274,9 +275,33 @@ pub(crate) fn gemm_peak(device: &burn::tensor::Device) -> f64 {
     2.0 * (m * k * n) as f64 / best / 1e9
 }
 
-pub(crate) fn train_one_cql(steps: usize, device: &burn::tensor::Device) -> Result<()> {
+/// FLOPs of one TD3+BC step averaged over its two-step cycle, matmuls only: both critics
+/// forward + backward on (s, a) and the target critics on (s′, a′), the target actor on s′; every
+/// 2nd step the actor forward + backward and Q1 forward + input gradient on (s, π(s)).
+pub(crate) fn td3bc_step_flops(c: &Td3BcConfig, state_dim: usize, action_dim: usize) -> f64 {
+    let (b, h, l) = (c.batch_size as f64, c.hidden as f64, c.hidden_layers as f64);
+    let (s, a) = (state_dim as f64, action_dim as f64);
+    let critic_row = 2.0 * ((s + a) * h + (l - 1.0) * h * h + h);
+    let actor_row = 2.0 * (s * h + (l - 1.0) * h * h + h * a);
+    let every = c.policy_freq as f64;
+    critic_row * b * (2.0 * 3.0 + 2.0 + 2.0 / every) + actor_row * b * (1.0 + 3.0 / every)
+}
+
+/// FLOPs of one IQL step, matmuls only: V on s′ and forward + backward on s, the target
+/// critics and both critics forward + backward on (s, a), the actor forward + backward.
+pub(crate) fn iql_step_flops(c: &IqlConfig, state_dim: usize, action_dim: usize) -> f64 {
+    let (b, h, l) = (c.batch_size as f64, c.hidden as f64, c.hidden_layers as f64);
+    let (s, a) = (state_dim as f64, action_dim as f64);
+    let critic_row = 2.0 * ((s + a) * h + (l - 1.0) * h * h + h);
+    let value_row = 2.0 * (s * h + (l - 1.0) * h * h + h);
+    let actor_row = 2.0 * (s * h + (l - 1.0) * h * h + h * a);
+    critic_row * b * (2.0 + 2.0 * 3.0) + value_row * b * 4.0 + actor_row * b * 3.0
+}
+
+/// `batches` random batches of `size` transitions on walker2d-like dimensions (state 17,
+/// action 6), for the Markovian methods' step timings.
+fn random_batches(batches: usize, size: usize) -> Vec<qtbench_agent::TransitionBatch> {
     let (s, a) = (17, 6);
-    let config = CqlConfig::new();
     let mut data = qtbench_datasets::Transitions::new(s, a);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     for t in 0..10_000 {
@@ -292,18 +317,63 @@ pub(crate) fn train_one_cql(steps: usize, device: &burn::tensor::Device) -> Resu
         data.goal_switches.push(false);
     }
     let sampler = TransitionSampler::new(&data, false);
-    let batches: Vec<_> = (0..steps + 3)
-        .map(|_| sampler.sample(&mut rng, config.batch_size))
-        .collect();
-    let mut trainer = CqlTrainer::new(config.clone(), s, a, device);
-    for b in &batches[..3] {
-        trainer.train_step(b);
-    }
+    (0..batches)
+        .map(|_| sampler.sample(&mut rng, size))
+        .collect()
+}
+
+/// Time of `step` over `batches` after its first `warmup` (untimed).
+fn time_steps(
+    batches: &[qtbench_agent::TransitionBatch],
+    warmup: usize,
+    mut step: impl FnMut(&qtbench_agent::TransitionBatch),
+) -> std::time::Duration {
+    batches[..warmup].iter().for_each(&mut step);
     let start = Instant::now();
-    for b in &batches[3..] {
+    batches[warmup..].iter().for_each(&mut step);
+    start.elapsed()
+}
+
+/// ms per step of TD3+BC or IQL at CORL's defaults (2×256 networks, batch 256; state 17,
+/// action 6), printed as `train_one` prints; an even step count covers whole TD3+BC cycles.
+pub(crate) fn train_one_markovian(
+    name: &str,
+    steps: usize,
+    device: &burn::tensor::Device,
+) -> Result<()> {
+    let (s, a) = (17, 6);
+    let steps = steps + steps % 2;
+    let (elapsed, flops) = if name == "td3bc" {
+        let config = Td3BcConfig::new();
+        let batches = random_batches(steps + 4, config.batch_size);
+        let mut trainer = Td3BcTrainer::new(config.clone(), s, a, device);
+        let elapsed = time_steps(&batches, 4, |b| {
+            black_box(trainer.train_step(b));
+        });
+        (elapsed, td3bc_step_flops(&config, s, a))
+    } else {
+        let config = IqlConfig::new();
+        let batches = random_batches(steps + 4, config.batch_size);
+        let mut trainer = IqlTrainer::new(config.clone(), s, a, device);
+        let elapsed = time_steps(&batches, 4, |b| {
+            black_box(trainer.train_step(b));
+        });
+        (elapsed, iql_step_flops(&config, s, a))
+    };
+    let ms = elapsed.as_secs_f64() * 1e3 / steps as f64;
+    println!("{ms} {flops} {flops} {}", gemm_peak(device));
+    Ok(())
+}
+
+pub(crate) fn train_one_cql(steps: usize, device: &burn::tensor::Device) -> Result<()> {
+    let (s, a) = (17, 6);
+    let config = CqlConfig::new();
+    let batches = random_batches(steps + 3, config.batch_size);
+    let mut trainer = CqlTrainer::new(config.clone(), s, a, device);
+    let elapsed = time_steps(&batches, 3, |b| {
         black_box(trainer.train_step(b));
-    }
-    let ms = start.elapsed().as_secs_f64() * 1e3 / steps as f64;
+    });
+    let ms = elapsed.as_secs_f64() * 1e3 / steps as f64;
     let flops = cql_step_flops(&config, s, a);
     println!("{ms} {flops} {flops} {}", gemm_peak(device));
     Ok(())
@@ -312,6 +382,9 @@ pub(crate) fn train_one_cql(steps: usize, device: &burn::tensor::Device) -> Resu
 pub(crate) fn train_one(name: &str, steps: usize, device: &burn::tensor::Device) -> Result<()> {
     if name == "cql" {
         return train_one_cql(steps, device);
+    }
+    if name == "td3bc" || name == "iql" {
+        return train_one_markovian(name, steps, device);
     }
     let config = bench_config(name)?.placed_on_host(qtbench_agent::devices::is_host(device));
     let mut data = qtbench_datasets::Transitions::new(4, 2);
@@ -410,10 +483,11 @@ pub(crate) fn bench_train(
                 let anchor = match anchors {
                     Some(anchors) => {
                         let (theirs, their_gemm) = anchors.train_step(name, n)?;
-                        let what = if name == "cql" {
-                            "CORL CQL"
-                        } else {
-                            "official QT"
+                        let what = match name.as_str() {
+                            "cql" => "CORL CQL",
+                            "td3bc" => "CORL TD3+BC",
+                            "iql" => "CORL IQL",
+                            _ => "official QT",
                         };
                         // PyTorch's GEMM beside burn's: the step's floor is its FLOPs at the
                         // GEMM rate, so this bounds the ratio any element-wise work can reach.

@@ -64,9 +64,10 @@ pub enum What {
     },
     /// Milliseconds per full QT training step (EMA-policy forward, critic update, actor update,
     /// target updates) for configs A (d 128, 3 layers, K 20) and B (d 64, 2 layers, K 10),
-    /// batch 64, 1 head, critic width d, and per full CQL step (`cql`: critics + penalty,
-    /// actor, α, targets; CORL's batch 256 and 3×256 networks, state 17, action 6), on 1 and 2
-    /// threads.
+    /// batch 64, 1 head, critic width d, per full CQL step (`cql`: critics + penalty,
+    /// actor, α, targets; CORL's batch 256 and 3×256 networks, state 17, action 6), and per
+    /// TD3+BC and IQL step (`td3bc`, `iql`: CORL's 2×256 networks and batch 256, same
+    /// dimensions), on 1 and 2 threads.
     Train {
         /// Timed steps per measurement (after 3 warm-up steps).
         #[arg(long, default_value_t = 20)]
@@ -75,8 +76,8 @@ pub enum What {
         #[arg(long, value_delimiter = ',', default_value = "1,2")]
         threads: Vec<usize>,
         /// Configs to measure: a, b (QT benchmark configs), paper (the paper preset: d 256,
-        /// 4 layers, 4 heads, K 20, batch 256; seconds per step on a CPU), cql.
-        #[arg(long, value_delimiter = ',', default_value = "a,b,cql")]
+        /// 4 layers, 4 heads, K 20, batch 256; seconds per step on a CPU), cql, td3bc, iql.
+        #[arg(long, value_delimiter = ',', default_value = "a,b,cql,td3bc,iql")]
         configs: Vec<String>,
         /// Leave glibc's allocator thresholds at their defaults (the baseline of
         /// `keep_freed_tensor_memory`, which `train` applies).
