@@ -53,10 +53,10 @@ fn the_smoke_stitching_table_fills_every_cell_and_draws_its_picture() {
     let out = ablate(&results, &data).output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
     let dir = results.join("stitching/smoke");
-    assert_eq!(records(&dir).len(), 32, "one record per (cell, seed)");
+    assert_eq!(records(&dir).len(), 48, "one record per (cell, seed)");
     let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
-    assert!(md.contains("missing cells: 0 of 32"), "{md}");
-    for method in ["CQL", "DT", "QDT", "QT"] {
+    assert!(md.contains("missing cells: 0 of 48"), "{md}");
+    for method in ["CQL", "DT", "QDT", "QT", "IQL †", "TD3+BC †"] {
         assert!(md.contains(method));
     }
     assert!(
@@ -64,7 +64,7 @@ fn the_smoke_stitching_table_fills_every_cell_and_draws_its_picture() {
         "the paper's numbers sit beside ours"
     );
     let csv = std::fs::read_to_string(dir.join("report.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 33);
+    assert_eq!(csv.lines().count(), 49);
     assert!(csv
         .lines()
         .skip(1)
@@ -91,6 +91,19 @@ fn the_smoke_stitching_table_fills_every_cell_and_draws_its_picture() {
     assert!(again.status.success(), "{}", stderr(&again));
     assert!(stderr(&again).contains("0 to do"), "{}", stderr(&again));
     assert_eq!(records(&dir), before);
+    // Table 1's sparse-maze cells are these runs: `list` counts them as copies, not work.
+    let list = Command::new(env!("CARGO_BIN_EXE_ablate"))
+        .args(["list", "main", "--preset", "smoke", "--results"])
+        .arg(&results)
+        .output()
+        .unwrap();
+    assert!(list.status.success(), "{}", stderr(&list));
+    let listing = String::from_utf8_lossy(&list.stdout);
+    assert!(
+        listing.contains("84 runs at this preset (0 finished, 18 to copy"),
+        "3 mazes × CQL, IQL, TD3+BC, DT, QDT, QT are the stitching table's: {listing}"
+    );
+    assert!(listing.contains("for the 66 runs left"), "{listing}");
     #[cfg(feature = "rerun")]
     {
         let entities = recorded_entities(&rrd);
@@ -120,7 +133,7 @@ fn the_smoke_stitching_table_fills_every_cell_and_draws_its_picture() {
         .unwrap();
     assert!(report.status.success(), "{}", stderr(&report));
     assert!(
-        stderr(&report).contains("1 of 32 records"),
+        stderr(&report).contains("1 of 48 records"),
         "the report leaves the stale record out: {}",
         stderr(&report)
     );
@@ -141,13 +154,13 @@ fn the_smoke_stitching_table_fills_every_cell_and_draws_its_picture() {
 
     // An overridden preset keeps its runs apart from the named preset's.
     let other = ablate(&results, &data)
-        .args(["--set", "steps=30", "--shard", "1/32"])
+        .args(["--set", "steps=30", "--shard", "1/48"])
         .output()
         .unwrap();
     assert!(other.status.success(), "{}", stderr(&other));
     assert!(stderr(&other).contains("1 to do"), "{}", stderr(&other));
     assert_eq!(records(&results.join("stitching/smoke+steps=30")).len(), 1);
-    assert_eq!(records(&dir).len(), 32);
+    assert_eq!(records(&dir).len(), 48);
 }
 
 #[test]
@@ -174,7 +187,7 @@ fn a_table_killed_mid_way_completes_on_a_rerun_without_redoing_finished_runs() {
     assert!(status.success());
     child.wait().unwrap();
     let finished = records(&dir);
-    assert!(finished.len() < 32, "killed before the end");
+    assert!(finished.len() < 48, "killed before the end");
     // Every record on disk is whole.
     for bytes in finished.values() {
         serde_json::from_slice::<serde_json::Value>(bytes).unwrap();
@@ -184,11 +197,11 @@ fn a_table_killed_mid_way_completes_on_a_rerun_without_redoing_finished_runs() {
     assert!(out.status.success(), "{}", stderr(&out));
     let text = stderr(&out);
     assert!(
-        text.contains(&format!("{} to do", 32 - finished.len())),
+        text.contains(&format!("{} to do", 48 - finished.len())),
         "{text}"
     );
     let all = records(&dir);
-    assert_eq!(all.len(), 32);
+    assert_eq!(all.len(), 48);
     for (name, bytes) in &finished {
         assert_eq!(&all[name], bytes, "{name} was redone");
     }
@@ -396,10 +409,10 @@ fn two_processes_on_one_table_train_each_run_once_and_survive_either_dying() {
     let total = runs.len();
     runs.sort();
     runs.dedup();
-    assert_eq!(total, 32, "every run trained exactly once: {runs:?}");
-    assert_eq!(runs.len(), 32);
+    assert_eq!(total, 48, "every run trained exactly once: {runs:?}");
+    assert_eq!(runs.len(), 48);
     let reference = records(&dir);
-    assert_eq!(reference.len(), 32, "one record per (cell, seed)");
+    assert_eq!(reference.len(), 48, "one record per (cell, seed)");
 
     // One of two killed with SIGKILL mid-table (its `train` too): the survivor takes over the
     // runs it held, resumes them from their checkpoints, and the table is what one
@@ -429,7 +442,7 @@ fn two_processes_on_one_table_train_each_run_once_and_survive_either_dying() {
     let survivor = survivor.wait_with_output().unwrap();
     assert!(survivor.status.success(), "{}", stderr(&survivor));
     let all = records(&dir);
-    assert_eq!(all.len(), 32);
+    assert_eq!(all.len(), 48);
     for (name, bytes) in &all {
         assert_eq!(
             outcome(bytes),

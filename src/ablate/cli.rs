@@ -32,7 +32,11 @@ pub struct Args {
 /// What `ablate` does.
 #[derive(Debug, Clone, Subcommand)]
 pub enum Action {
-    /// Table 4: stitching on maze2d open, umaze, medium, large, sparse and dense (CQL, DT, QDT, QT).
+    /// Table 1: BC, CQL, IQL, TD3+BC, DT, QDT and QT on the bodies' medium-expert, medium and
+    /// medium-replay data and the sparse mazes (runs another table already has are copied).
+    Main,
+    /// Table 4: stitching on maze2d open, umaze, medium, large, sparse and dense (CQL, DT, QDT,
+    /// QT; IQL and TD3+BC beyond the paper).
     Stitching,
     /// Table 5: delayed against dense reward on the bodies' medium and medium-replay data.
     SparseReward,
@@ -75,6 +79,7 @@ impl Action {
     /// The table this action runs, if it runs one.
     pub fn table(&self) -> Option<&'static str> {
         let name = match self {
+            Action::Main => "main",
             Action::Stitching => "stitching",
             Action::SparseReward => "sparse-reward",
             Action::Components => "components",

@@ -7,12 +7,13 @@ use anyhow::{anyhow, Result};
 use qtbench_datasets::format::write_atomic;
 
 use crate::ablate::report::RunRecord;
-use crate::ablate::runner::current_records;
+use crate::ablate::runner::{self, current_records};
 use crate::ablate::{self as plan, Preset, Table, PRESET_NAMES, TABLE_NAMES};
 
 /// finished runs when there are some, else as measured on this 2-core machine on 2026-12-15
 /// (small network, one job: QT ≈ 15, DT and BC ≈ 28 steps/s on maze2d-medium; CQL ≈ 130;
-/// paper network ≈ 8× slower).
+/// on 2026-12-21 IQL ≈ 700 and TD3+BC ≈ 1000 at batch 64, evaluations included; paper network
+/// ≈ 8× slower).
 pub(crate) fn steps_per_second(method: &str, network: &str, records: &[RunRecord]) -> f64 {
     let measured: Vec<f64> = records
         .iter()
@@ -25,6 +26,8 @@ pub(crate) fn steps_per_second(method: &str, network: &str, records: &[RunRecord
     let small = match method {
         "qt" => 15.0,
         "cql" => 130.0,
+        "iql" => 700.0,
+        "td3bc" => 1000.0,
         _ => 28.0,
     };
     if network == "paper" {
@@ -66,19 +69,37 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
         let table = plan::table(name).map_err(|e| anyhow!(e))?;
         let runs = plan::plan(&table, preset);
         let records = current_records(&plan::table_dir(results, &table, preset), &table, preset)?;
-        let seconds: f64 = runs
+        let seconds =
+            |run: &plan::Run| run_seconds(&table, &table.cells[run.cell], preset, &records);
+        let total: f64 = runs.iter().map(seconds).sum();
+        let shared = runner::shared_records(results, &table, preset)?;
+        let finished = |run: &plan::Run| {
+            let cell = &table.cells[run.cell];
+            records
+                .iter()
+                .any(|r| r.row == cell.row && r.column == cell.column && r.seed == run.seed)
+        };
+        let copyable = |run: &plan::Run| {
+            shared.contains_key(&plan::run_key(&table.cells[run.cell], run.seed, preset))
+        };
+        let copies = runs.iter().filter(|r| !finished(r) && copyable(r)).count();
+        let left: Vec<&plan::Run> = runs
             .iter()
-            .map(|r| run_seconds(&table, &table.cells[r.cell], preset, &records))
-            .sum();
+            .filter(|r| !finished(r) && !copyable(r))
+            .collect();
         println!(
-            "\n{name}: {}\n  {} rows × {} columns = {} cells, {} runs at this preset ({} finished), about {:.1} h on one job",
+            "\n{name}: {}\n  {} rows × {} columns = {} cells, {} runs at this preset ({} finished, {} to copy \
+             from other tables' identical runs), about {:.1} h on one job; {:.1} h for the {} runs left",
             table.title,
             table.rows.len(),
             table.columns.len(),
             table.cells.len(),
             runs.len(),
             records.len(),
-            seconds / 3600.0
+            copies,
+            total / 3600.0,
+            left.iter().map(|r| seconds(r)).sum::<f64>() / 3600.0,
+            left.len()
         );
         let mut methods: Vec<&str> = Vec::new();
         for cell in &table.cells {

@@ -208,7 +208,7 @@ mod tests {
         let t = table("stitching").unwrap();
         let p = preset("quick").unwrap();
         let all = plan(&t, &p);
-        assert_eq!(all.len(), 32 * 3);
+        assert_eq!(all.len(), 48 * 3);
         let mut seen: Vec<(usize, u64)> = (1..=3)
             .flat_map(|i| shard(all.clone(), i, 3))
             .map(|r| (r.cell, r.seed))
@@ -319,8 +319,77 @@ mod tests {
             wall_seconds: 1.0,
             train_result: serde_json::Value::Null,
             run_key: None,
+            shared_from: None,
             sha256: None,
         }
+    }
+
+    #[test]
+    fn a_run_another_table_trained_with_the_same_key_is_copied_not_trained_again() {
+        let results = tempfile::tempdir().unwrap();
+        let quick = preset("quick").unwrap();
+        let stitching = table("stitching").unwrap();
+        let main = table("main").unwrap();
+        let stitching_dir = table_dir(results.path(), &stitching, &quick);
+        std::fs::create_dir_all(&stitching_dir).unwrap();
+        let write = |record: RunRecord, stem: &str| {
+            let path = stitching_dir.join(format!("{stem}.json"));
+            std::fs::write(path, serde_json::to_vec(&record.sealed()).unwrap()).unwrap();
+        };
+        let mut trained = record_of(&stitching, "umaze", "QT", 0, &quick);
+        trained.last = 42.0;
+        write(trained, "umaze--QT-s0");
+        // A stitching record of other settings is not this run.
+        let mut stale = record_of(&stitching, "medium", "QT", 0, &quick);
+        stale.run_key = Some("--method qt --steps 1".into());
+        write(stale, "medium--QT-s0");
+        let main_dir = table_dir(results.path(), &main, &quick);
+        std::fs::create_dir_all(&main_dir).unwrap();
+        let pending: Vec<Run> = plan(&main, &quick)
+            .into_iter()
+            .filter(|r| r.seed == 0 && main.cells[r.cell].dataset.starts_with("maze2d-"))
+            .collect();
+        let before = pending.len();
+        assert_eq!(before, 3 * 7);
+        let (left, adopted) =
+            runner::adopt_shared(results.path(), &main_dir, &main, &quick, pending).unwrap();
+        assert_eq!((left.len(), adopted), (before - 1, 1));
+        let stem = |r: &Run| r.stem(&main);
+        assert!(left.iter().all(|r| stem(r) != "maze2d-umaze--QT-s0"));
+        assert!(left.iter().any(|r| stem(r) == "maze2d-medium--QT-s0"));
+        let copied = report::read_records(&main_dir).unwrap();
+        assert_eq!(copied.len(), 1);
+        let copy = &copied[0];
+        assert_eq!(
+            (copy.row.as_str(), copy.column.as_str(), copy.last),
+            ("maze2d-umaze", "QT", 42.0)
+        );
+        assert_eq!(copy.table, "main");
+        assert_eq!(copy.shared_from.as_deref(), Some("stitching/umaze/QT"));
+        assert!(is_current(copy, &main, &quick));
+        // The other seeds of that cell, and the same cell at another preset, are not shared.
+        let seed1 = vec![Run {
+            cell: main
+                .cells
+                .iter()
+                .position(|c| c.row == "maze2d-umaze" && c.column == "QT")
+                .unwrap(),
+            seed: 1,
+        }];
+        let (left, adopted) =
+            runner::adopt_shared(results.path(), &main_dir, &main, &quick, seed1).unwrap();
+        assert_eq!((left.len(), adopted), (1, 0));
+        let longer = quick
+            .clone()
+            .with_overrides(&["steps=5000".into()])
+            .unwrap();
+        let seed0 = vec![Run {
+            cell: left[0].cell,
+            seed: 0,
+        }];
+        let (left, adopted) =
+            runner::adopt_shared(results.path(), &main_dir, &main, &longer, seed0).unwrap();
+        assert_eq!((left.len(), adopted), (1, 0));
     }
 
     #[test]

@@ -36,6 +36,10 @@ pub struct RunRecord {
     /// records carried it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub run_key: Option<String>,
+    /// `table/row/column` of the run this record was copied from: another table's cell with
+    /// the same run key, trained once for both (absent when this table trained it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shared_from: Option<String>,
     /// sha256 of the record's JSON without this field (absent in records written before
     /// records were sealed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -188,7 +192,43 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
             ""
         }
     ));
-    out.push_str(&format!("| | {} |\n", table.columns.join(" | ")));
+    if !table.beyond_paper.is_empty() {
+        out.push_str(&format!(
+            "†: beyond the paper, whose table has no {} column.\n\n",
+            table.beyond_paper.join(" or ")
+        ));
+    }
+    let shared: Vec<&str> = records
+        .iter()
+        .filter_map(|r| r.shared_from.as_deref())
+        .collect();
+    if !shared.is_empty() {
+        let mut from: Vec<&str> = shared
+            .iter()
+            .map(|s| s.split('/').next().unwrap_or(s))
+            .collect();
+        from.sort_unstable();
+        from.dedup();
+        out.push_str(&format!(
+            "{} of the {} runs are another table's identical runs (the same `train` arguments \
+             and data), trained once and copied from the {} table.\n\n",
+            shared.len(),
+            records.len(),
+            from.join(" and ")
+        ));
+    }
+    let headers: Vec<String> = table
+        .columns
+        .iter()
+        .map(|c| {
+            if table.beyond_paper.contains(c) {
+                format!("{c} †")
+            } else {
+                c.clone()
+            }
+        })
+        .collect();
+    out.push_str(&format!("| | {} |\n", headers.join(" | ")));
     out.push_str(&format!("|---|{}\n", "---|".repeat(table.columns.len())));
     let mut wall = 0.0;
     let mut missing = 0;
@@ -258,12 +298,41 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
             .collect();
         out.push_str(&format!("| {row} | {} |\n", cells.join(" | ")));
     }
+    for (part, rows) in &table.parts {
+        let cells: Vec<String> = table
+            .columns
+            .iter()
+            .map(|column| {
+                let ours = part_average(rows, |row| {
+                    cell_stats(records, row, column).map(|s| s.last_mean)
+                });
+                let paper = part_average(rows, |row| table.cell(row, column).and_then(|c| c.paper));
+                match ours {
+                    Some(mean) => format!("{mean:.1} (paper {})", fmt_paper(paper)),
+                    None => format!("incomplete (paper {})", fmt_paper(paper)),
+                }
+            })
+            .collect();
+        out.push_str(&format!(
+            "| **average, {part}** (last) | {} |\n",
+            cells.join(" | ")
+        ));
+    }
     out.push_str(&format!(
         "\nWall time of the finished runs: {:.1} h; missing cells: {missing} of {}.\n",
         wall / 3600.0,
         table.cells.len()
     ));
     out
+}
+
+/// The mean over `rows` of a value every one of them has (None if one lacks it), as the
+/// paper's Table 1 averages each part.
+fn part_average(rows: &[String], value: impl Fn(&str) -> Option<f64>) -> Option<f64> {
+    let values: Option<Vec<f64>> = rows.iter().map(|r| value(r)).collect();
+    values
+        .filter(|v| !v.is_empty())
+        .map(|v| v.iter().sum::<f64>() / v.len() as f64)
 }
 
 /// The CSV report: one line per cell.
@@ -456,6 +525,7 @@ mod tests {
             wall_seconds: 60.0,
             train_result: serde_json::Value::Null,
             run_key: None,
+            shared_from: None,
             sha256: None,
         }
     }
@@ -490,7 +560,13 @@ mod tests {
             md.contains("| umaze | missing (paper 94.7) | 5.0 ± 0.0 / 7.0 ± 0.0 (paper 31.0)"),
             "{md}"
         );
-        assert!(md.contains("missing cells: 30 of 32"), "{md}");
+        assert!(md.contains("missing cells: 46 of 48"), "{md}");
+        // The one-step methods are columns the paper's stitching table lacks.
+        assert!(
+            md.contains("| | CQL | DT | QDT | QT | IQL † | TD3+BC † |"),
+            "{md}"
+        );
+        assert!(md.contains("†: beyond the paper"), "{md}");
         let csv = csv(&t, &p, &records);
         assert!(
             csv.contains("stitching,smoke,umaze,QT,0 1 2,30,15.275"),
@@ -525,6 +601,46 @@ mod tests {
         assert_eq!(bold_rows.count(), 1, "{md}");
     }
     #[test]
+    fn table_one_averages_each_part_only_once_every_row_has_the_cell() {
+        let t = table("main").unwrap();
+        let mut records = vec![
+            record("maze2d-umaze", "QT", 0, 30.0, 40.0),
+            record("maze2d-medium", "QT", 0, 60.0, 60.0),
+            record("maze2d-large", "QT", 0, 90.0, 95.0),
+            record("maze2d-large", "QT", 1, 0.0, 95.0),
+            record("maze2d-umaze", "DT", 0, 10.0, 10.0),
+        ];
+        let md = markdown(&t, &preset("quick").unwrap(), &records);
+        let average = md
+            .lines()
+            .find(|l| l.starts_with("| **average, Maze2D**"))
+            .unwrap_or_else(|| panic!("{md}"));
+        let cells: Vec<&str> = average.split(" | ").collect();
+        // Columns: BC, CQL, IQL, TD3+BC, DT, QDT, QT. QT: (30 + 60 + 45) / 3 over the rows'
+        // means; DT lacks two rows. The paper's Maze2D averages: DT 13.8 (rounded from
+        // 13.83), QT 172.5.
+        assert_eq!(
+            cells[7].trim_end_matches(" |"),
+            "45.0 (paper 172.5)",
+            "{md}"
+        );
+        assert_eq!(cells[5], "incomplete (paper 13.8)", "{md}");
+        assert!(
+            md.contains("| **average, Gym** (last) | incomplete (paper 52.6)"),
+            "{md}"
+        );
+        assert!(!md.contains("†"), "{md}");
+        // A record copied from another table says so in the header.
+        records[0].shared_from = Some("stitching/umaze/QT".into());
+        let md = markdown(&t, &preset("quick").unwrap(), &records);
+        assert!(
+            md.contains("1 of the 5 runs are another table's identical runs"),
+            "{md}"
+        );
+        assert!(md.contains("copied from the stitching table"), "{md}");
+    }
+
+    #[test]
     fn a_qdt_cell_that_raised_no_return_reads_as_dt_and_the_header_states_the_budgets() {
         let t = table("stitching").unwrap();
         let qdt = |row: &str, seed: u64, fraction: Option<f64>| {
@@ -556,7 +672,10 @@ mod tests {
         // One seed raised a quarter: not DT's. A record without the field says nothing.
         assert!(!line("medium").contains("≡ DT"), "{md}");
         assert!(!line("large").contains("≡ DT"), "{md}");
-        assert!(md.contains("CQL, QDT's CQL stage, IQL and TD3+BC 30000 steps"), "{md}");
+        assert!(
+            md.contains("CQL, QDT's CQL stage, IQL and TD3+BC 30000 steps"),
+            "{md}"
+        );
         assert!(md.contains("QT, DT, BC and QDT's DT 3000 steps"), "{md}");
         assert!(md.contains("3% of its reference budget"), "{md}");
     }

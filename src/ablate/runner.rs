@@ -1,7 +1,7 @@
 //! Running a table: its datasets collected, each (cell, seed) trained by `train` as a user
 //! would run it, records written atomically, out-of-date ones superseded, the report written.
 
-use std::collections::VecDeque;
+use std::collections::{HashMap, VecDeque};
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -198,14 +198,6 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
             None => pending.push(run.clone()),
         }
     }
-    eprintln!(
-        "{}: {} runs planned at preset {}, {} in this shard, {} to do",
-        table.name,
-        total_planned,
-        preset.variant_name(),
-        runs.len(),
-        pending.len()
-    );
     if let Some((run, record)) = out_of_date.first() {
         let moved = supersede(&dir, table, &out_of_date)?;
         let cell = &table.cells[run.cell];
@@ -219,8 +211,23 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
             plan::run_key(cell, run.seed, preset),
         );
     }
+    // After superseding, so a copy is never moved away as out of date.
+    let (pending, adopted) = adopt_shared(&args.results, &dir, table, preset, pending)?;
+    eprintln!(
+        "{}: {} runs planned at preset {}, {} in this shard, {} to do{}",
+        table.name,
+        total_planned,
+        preset.variant_name(),
+        runs.len(),
+        pending.len(),
+        if adopted > 0 {
+            format!(" ({adopted} copied from other tables' identical runs)")
+        } else {
+            String::new()
+        }
+    );
     // Datasets first (collection is itself parallel), in the table's order.
-    let mut manifests = std::collections::HashMap::new();
+    let mut manifests = HashMap::new();
     for run in &pending {
         let dataset = &table.cells[run.cell].dataset;
         if !manifests.contains_key(dataset) {
@@ -377,6 +384,84 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
     Ok(())
 }
 
+/// Every current record of the tables other than `table` at `preset`, by the key it was
+/// trained under (the first found where two tables hold the same run).
+pub(crate) fn shared_records(
+    results: &Path,
+    table: &Table,
+    preset: &Preset,
+) -> Result<HashMap<String, RunRecord>> {
+    let mut shared = HashMap::new();
+    for name in plan::TABLE_NAMES.iter().filter(|n| **n != table.name) {
+        let other = plan::table(name).map_err(|e| anyhow!(e))?;
+        let other_dir = plan::table_dir(results, &other, preset);
+        let records = report::read_records(&other_dir).map_err(|e| {
+            anyhow!(
+                "{e} (reading the {name} table's records, which {} shares)",
+                table.name
+            )
+        })?;
+        for record in records {
+            if !plan::is_current(&record, &other, preset) {
+                continue;
+            }
+            let cell = other
+                .cell(&record.row, &record.column)
+                .expect("a current record has its cell");
+            shared
+                .entry(plan::recorded_key(&record, cell))
+                .or_insert(record);
+        }
+    }
+    Ok(shared)
+}
+
+/// The `pending` runs of `table` no other table at `preset` has trained, and how many others
+/// had: a run whose key (every `train` argument and the data's size) another table's finished
+/// run has is that run, so its record is copied into `dir` under this table's row and column
+/// (with where it came from) rather than trained twice. Table 1's maze cells are the stitching
+/// table's, its dense-body cells the sparse-reward table's.
+pub(crate) fn adopt_shared(
+    results: &Path,
+    dir: &Path,
+    table: &Table,
+    preset: &Preset,
+    pending: Vec<Run>,
+) -> Result<(Vec<Run>, usize)> {
+    if pending.is_empty() {
+        return Ok((pending, 0));
+    }
+    let shared = shared_records(results, table, preset)?;
+    let mut left = Vec::new();
+    let mut adopted = 0;
+    for run in pending {
+        let cell = &table.cells[run.cell];
+        let Some(source) = shared
+            .get(&plan::run_key(cell, run.seed, preset))
+            .filter(|r| r.method == cell.method && r.dataset == cell.dataset && r.seed == run.seed)
+        else {
+            left.push(run);
+            continue;
+        };
+        let origin = format!("{}/{}/{}", source.table, source.row, source.column);
+        let copy = RunRecord {
+            table: table.name.to_string(),
+            row: cell.row.clone(),
+            column: cell.column.clone(),
+            shared_from: Some(source.shared_from.clone().unwrap_or(origin)),
+            sha256: None,
+            ..source.clone()
+        }
+        .sealed();
+        write_atomic(
+            &dir.join(format!("{}.json", run.stem(table))),
+            &serde_json::to_vec_pretty(&copy)?,
+        )?;
+        adopted += 1;
+    }
+    Ok((left, adopted))
+}
+
 /// Whether `job`'s record exists and is what its cell runs now.
 fn is_finished(dir: &Path, job: &Job) -> bool {
     fs::read(dir.join(format!("{}.json", job.run.stem(job.table))))
@@ -474,6 +559,7 @@ pub(crate) fn execute(
             .unwrap_or_else(|| start.elapsed().as_secs_f64()),
         train_result,
         run_key: Some(key.clone()),
+        shared_from: None,
         sha256: None,
     }
     .sealed();

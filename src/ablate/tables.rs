@@ -47,6 +47,11 @@ pub struct Table {
     pub rows: Vec<String>,
     pub columns: Vec<String>,
     pub cells: Vec<Cell>,
+    /// Columns the paper's table does not have (no number of its own to compare with).
+    pub beyond_paper: Vec<String>,
+    /// Named groups of rows the report averages over, as the paper's Table 1 averages its
+    /// Gym and Maze2D parts (empty: no averages).
+    pub parts: Vec<(String, Vec<String>)>,
 }
 
 impl Table {
@@ -69,7 +74,8 @@ impl Table {
 }
 
 /// Every table's name, in `ablate list` order.
-pub const TABLE_NAMES: [&str; 6] = [
+pub const TABLE_NAMES: [&str; 7] = [
+    "main",
     "stitching",
     "sparse-reward",
     "components",
@@ -81,6 +87,7 @@ pub const TABLE_NAMES: [&str; 6] = [
 /// The table called `name`.
 pub fn table(name: &str) -> Result<Table, String> {
     match name {
+        "main" => Ok(main_results()),
         "stitching" => Ok(stitching()),
         "sparse-reward" => Ok(sparse_reward()),
         "components" => Ok(components()),
@@ -98,12 +105,12 @@ fn plain(args: &[&str]) -> Vec<Arg> {
     args.iter().map(|a| Arg::Plain(a.to_string())).collect()
 }
 
-/// Builds a table from rows (label, dataset, paper numbers per column) and columns (label,
-/// method, args).
+/// Builds a table from rows (label, dataset, paper numbers per column, missing ones None) and
+/// columns (label, method, args).
 fn grid(
     name: &'static str,
     title: &'static str,
-    rows: &[(&str, &str, [Option<f64>; 4])],
+    rows: &[(&str, &str, &[Option<f64>])],
     columns: &[(&str, &str, &[&str])],
 ) -> Table {
     let mut cells = Vec::new();
@@ -125,7 +132,26 @@ fn grid(
         rows: rows.iter().map(|r| r.0.to_string()).collect(),
         columns: columns.iter().map(|c| c.0.to_string()).collect(),
         cells,
+        beyond_paper: Vec::new(),
+        parts: Vec::new(),
     }
+}
+
+/// The one-step value methods the paper's Table 1 has but its stitching and sparse-reward
+/// tables do not: extra columns there, marked beyond the paper.
+const ONE_STEP_COLUMNS: [(&str, &str, &[&str]); 2] =
+    [("IQL", "iql", &[]), ("TD3+BC", "td3bc", &[])];
+
+/// `columns` followed by [`ONE_STEP_COLUMNS`], and the table marking those beyond the paper.
+fn with_one_step_columns<'a>(
+    columns: &[(&'a str, &'a str, &'a [&'a str])],
+) -> Vec<(&'a str, &'a str, &'a [&'a str])> {
+    columns.iter().chain(&ONE_STEP_COLUMNS).copied().collect()
+}
+
+fn mark_one_step_columns(mut table: Table) -> Table {
+    table.beyond_paper = ONE_STEP_COLUMNS.iter().map(|c| c.0.to_string()).collect();
+    table
 }
 
 const BASELINE_COLUMNS: [(&str, &str, &[&str]); 4] = [
@@ -134,6 +160,182 @@ const BASELINE_COLUMNS: [(&str, &str, &[&str]); 4] = [
     ("QDT", "qdt", &[]),
     ("QT", "qt", &[]),
 ];
+
+/// Table 1's Gym and Maze2D parts: every method on the locomotion bodies' medium-expert,
+/// medium and medium-replay data (dense reward) and on the sparse mazes. The paper's Table 1
+/// has no QDT on Gym; its other numbers are kept for each cell.
+fn main_results() -> Table {
+    // Paper numbers in column order: BC, CQL, IQL, TD3+BC, DT, QDT, QT.
+    const N: Option<f64> = None;
+    let gym: [(&str, &str, [Option<f64>; 7]); 9] = [
+        (
+            "halfcheetah-medium-expert",
+            "halfcheetah-like-medium-expert-v0",
+            [
+                Some(55.2),
+                Some(91.6),
+                Some(86.7),
+                Some(90.7),
+                Some(86.8),
+                N,
+                Some(96.1),
+            ],
+        ),
+        (
+            "hopper-medium-expert",
+            "hopper-like-medium-expert-v0",
+            [
+                Some(52.5),
+                Some(105.4),
+                Some(91.5),
+                Some(98.0),
+                Some(107.6),
+                N,
+                Some(113.4),
+            ],
+        ),
+        (
+            "walker2d-medium-expert",
+            "walker2d-like-medium-expert-v0",
+            [
+                Some(107.5),
+                Some(108.8),
+                Some(109.6),
+                Some(110.1),
+                Some(108.1),
+                N,
+                Some(112.6),
+            ],
+        ),
+        (
+            "halfcheetah-medium",
+            "halfcheetah-like-medium-v0",
+            [
+                Some(42.6),
+                Some(49.2),
+                Some(47.4),
+                Some(48.4),
+                Some(42.6),
+                N,
+                Some(51.4),
+            ],
+        ),
+        (
+            "hopper-medium",
+            "hopper-like-medium-v0",
+            [
+                Some(52.9),
+                Some(69.4),
+                Some(66.3),
+                Some(59.3),
+                Some(67.6),
+                N,
+                Some(96.9),
+            ],
+        ),
+        (
+            "walker2d-medium",
+            "walker2d-like-medium-v0",
+            [
+                Some(75.3),
+                Some(83.0),
+                Some(78.3),
+                Some(83.7),
+                Some(74.0),
+                N,
+                Some(88.8),
+            ],
+        ),
+        (
+            "halfcheetah-medium-replay",
+            "halfcheetah-like-medium-replay-v0",
+            [
+                Some(36.6),
+                Some(45.5),
+                Some(44.2),
+                Some(44.6),
+                Some(36.6),
+                N,
+                Some(48.9),
+            ],
+        ),
+        (
+            "hopper-medium-replay",
+            "hopper-like-medium-replay-v0",
+            [
+                Some(18.1),
+                Some(95.0),
+                Some(94.7),
+                Some(60.9),
+                Some(82.7),
+                N,
+                Some(102.0),
+            ],
+        ),
+        (
+            "walker2d-medium-replay",
+            "walker2d-like-medium-replay-v0",
+            [
+                Some(32.3),
+                Some(77.2),
+                Some(73.9),
+                Some(81.8),
+                Some(79.4),
+                N,
+                Some(98.5),
+            ],
+        ),
+    ];
+    let mazes: [(&str, &str, [f64; 7]); 3] = [
+        (
+            "maze2d-umaze",
+            "maze2d-umaze-v1",
+            [88.9, 94.7, 42.1, 14.8, 31.0, 57.3, 105.4],
+        ),
+        (
+            "maze2d-medium",
+            "maze2d-medium-v1",
+            [38.3, 41.8, 34.9, 62.1, 8.2, 13.3, 172.0],
+        ),
+        (
+            "maze2d-large",
+            "maze2d-large-v1",
+            [1.5, 49.6, 61.7, 88.6, 2.3, 31.0, 240.1],
+        ),
+    ];
+    let mazes = mazes.map(|(r, d, p)| (r, d, p.map(Some)));
+    let rows: Vec<(&str, &str, &[Option<f64>])> = gym
+        .iter()
+        .chain(&mazes)
+        .map(|(r, d, p)| (*r, *d, &p[..]))
+        .collect();
+    let columns: [(&str, &str, &[&str]); 7] = [
+        ("BC", "bc", &[]),
+        ("CQL", "cql", &[]),
+        ("IQL", "iql", &[]),
+        ("TD3+BC", "td3bc", &[]),
+        ("DT", "dt", &[]),
+        ("QDT", "qdt", &[]),
+        ("QT", "qt", &[]),
+    ];
+    let mut table = grid(
+        "main",
+        "Table 1: Gym (locomotion bodies, dense reward) and Maze2D (sparse reward)",
+        &rows,
+        &columns,
+    );
+    table.parts = vec![
+        (
+            "Gym".to_string(),
+            gym.iter().map(|g| g.0.to_string()).collect(),
+        ),
+        (
+            "Maze2D".to_string(),
+            mazes.iter().map(|m| m.0.to_string()).collect(),
+        ),
+    ];
+    table
+}
 
 /// Table 4: stitching on maze2d, sparse and dense rewards.
 fn stitching() -> Table {
@@ -164,12 +366,14 @@ fn stitching() -> Table {
         ),
     ]
     .map(|(r, d, p)| (r, d, p.map(Some)));
-    grid(
+    let rows: Vec<(&str, &str, &[Option<f64>])> =
+        rows.iter().map(|(r, d, p)| (*r, *d, &p[..])).collect();
+    mark_one_step_columns(grid(
         "stitching",
         "Table 4: stitching (maze2d, sparse and dense reward)",
         &rows,
-        &BASELINE_COLUMNS,
-    )
+        &with_one_step_columns(&BASELINE_COLUMNS),
+    ))
 }
 
 /// Table 5: delayed (sparse) and dense rewards on the locomotion bodies, columns in the
@@ -233,16 +437,16 @@ fn sparse_reward() -> Table {
             dense.map(Some),
         ));
     }
-    let rows: Vec<(&str, &str, [Option<f64>; 4])> = rows
+    let rows: Vec<(&str, &str, &[Option<f64>])> = rows
         .iter()
-        .map(|(r, d, p)| (r.as_str(), d.as_str(), *p))
+        .map(|(r, d, p)| (r.as_str(), d.as_str(), &p[..]))
         .collect();
-    grid(
+    mark_one_step_columns(grid(
         "sparse-reward",
         "Table 5: delayed (sparse) vs dense reward on the locomotion bodies",
         &rows,
-        &columns,
-    )
+        &with_one_step_columns(&columns),
+    ))
 }
 
 /// Table 3: QT's components on walker2d-like medium-replay. Every row is `train --method qt`
@@ -286,6 +490,8 @@ fn components() -> Table {
                 paper: Some(*paper),
             })
             .collect(),
+        beyond_paper: Vec::new(),
+        parts: Vec::new(),
     }
 }
 
@@ -323,6 +529,8 @@ fn eta() -> Table {
         rows: paper.iter().map(|p| p.0.to_string()).collect(),
         columns: etas.iter().map(|e| format!("η {e}")).collect(),
         cells,
+        beyond_paper: Vec::new(),
+        parts: Vec::new(),
     }
 }
 
@@ -348,6 +556,8 @@ fn horizon() -> Table {
         rows: vec!["DT".into(), "QT".into()],
         columns: ks.iter().map(|k| format!("K {k}")).collect(),
         cells,
+        beyond_paper: Vec::new(),
+        parts: Vec::new(),
     }
 }
 
@@ -400,6 +610,8 @@ fn rtg() -> Table {
         rows: vec!["QT*".into(), "DT".into()],
         columns,
         cells,
+        beyond_paper: Vec::new(),
+        parts: Vec::new(),
     }
 }
 
@@ -426,9 +638,70 @@ mod tests {
     }
 
     #[test]
+    fn table_one_has_every_method_on_every_body_and_maze_with_the_papers_numbers() {
+        let t = table("main").unwrap();
+        assert_eq!(t.rows.len(), 12);
+        assert_eq!(
+            t.columns,
+            ["BC", "CQL", "IQL", "TD3+BC", "DT", "QDT", "QT"].map(String::from)
+        );
+        let qt = t.cell("hopper-medium-replay", "QT").unwrap();
+        assert_eq!(qt.dataset, "hopper-like-medium-replay-v0");
+        assert_eq!(qt.paper, Some(102.0));
+        let td3bc = t.cell("maze2d-large", "TD3+BC").unwrap();
+        assert_eq!((td3bc.method.as_str(), td3bc.paper), ("td3bc", Some(88.6)));
+        assert_eq!(t.cell("maze2d-umaze", "BC").unwrap().paper, Some(88.9));
+        assert_eq!(
+            t.cell("walker2d-medium-expert", "IQL").unwrap().paper,
+            Some(109.6)
+        );
+        // Table 1 has no QDT on Gym.
+        assert_eq!(t.cell("halfcheetah-medium", "QDT").unwrap().paper, None);
+        assert_eq!(t.cell("maze2d-medium", "QDT").unwrap().paper, Some(13.3));
+        // Its Maze2D part is the sparse mazes, the stitching table's cells.
+        assert!(t.datasets().contains(&"maze2d-medium-v1".to_string()));
+        assert!(!t
+            .datasets()
+            .iter()
+            .any(|d| d.ends_with("-delayed") || d.contains("dense")));
+        let parts: Vec<(&str, usize)> =
+            t.parts.iter().map(|(n, r)| (n.as_str(), r.len())).collect();
+        assert_eq!(parts, [("Gym", 9), ("Maze2D", 3)]);
+        for (_, rows) in &t.parts {
+            assert!(rows.iter().all(|r| t.rows.contains(r)));
+        }
+    }
+
+    #[test]
+    fn stitching_and_sparse_reward_carry_the_one_step_methods_beyond_the_paper() {
+        for name in ["stitching", "sparse-reward"] {
+            let t = table(name).unwrap();
+            assert_eq!(
+                t.beyond_paper,
+                ["IQL", "TD3+BC"].map(String::from),
+                "{name}"
+            );
+            for column in &t.beyond_paper {
+                assert!(t
+                    .cells
+                    .iter()
+                    .filter(|c| &c.column == column)
+                    .all(|c| c.paper.is_none()));
+            }
+            // The paper's own columns keep their numbers.
+            assert!(t
+                .cells
+                .iter()
+                .filter(|c| c.method == "qt")
+                .all(|c| c.paper.is_some()));
+        }
+        assert!(table("eta").unwrap().beyond_paper.is_empty());
+    }
+
+    #[test]
     fn the_stitching_table_carries_the_papers_numbers() {
         let t = table("stitching").unwrap();
-        assert_eq!(t.cells.len(), 32);
+        assert_eq!(t.cells.len(), 48);
         let qt = t.cell("medium", "QT").unwrap();
         assert_eq!(qt.dataset, "maze2d-medium-v1");
         assert_eq!(qt.paper, Some(172.0));
