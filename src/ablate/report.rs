@@ -211,10 +211,11 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
         from.dedup();
         out.push_str(&format!(
             "{} of the {} runs are another table's identical runs (the same `train` arguments \
-             and data), trained once and copied from the {} table.\n\n",
+             and data), trained once and copied from the {} {}.\n\n",
             shared.len(),
             records.len(),
-            from.join(" and ")
+            from.join(" and "),
+            if from.len() == 1 { "table" } else { "tables" }
         ));
     }
     let headers: Vec<String> = table
@@ -637,7 +638,13 @@ mod tests {
             md.contains("1 of the 5 runs are another table's identical runs"),
             "{md}"
         );
-        assert!(md.contains("copied from the stitching table"), "{md}");
+        assert!(md.contains("copied from the stitching table."), "{md}");
+        records[1].shared_from = Some("sparse-reward/x/QT".into());
+        let md = markdown(&t, &preset("quick").unwrap(), &records);
+        assert!(
+            md.contains("copied from the sparse-reward and stitching tables."),
+            "{md}"
+        );
     }
 
     #[test]
