@@ -12,6 +12,7 @@
 //!    `cql_alpha`, or by a Lagrange multiplier α′ that holds the gap at `target_action_gap`
 //! 5. Adam steps of α, π, Q (and α′); Polyak Q′ ← (1 − τ)Q′ + τQ
 
+use crate::field_check::{at_least, non_negative, polyak, positive, require, unit};
 use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -97,103 +98,26 @@ pub struct CqlConfig {
 impl CqlConfig {
     /// Every field in its valid range, whichever flag or override set it.
     pub fn validate(&self) -> Result<(), String> {
-        let positive = |v: f64| v.is_finite() && v > 0.0;
-        let checks: [(bool, &str, &str, String); 15] = [
-            (
-                self.hidden >= 1,
-                "hidden",
-                "at least 1",
-                self.hidden.to_string(),
-            ),
-            (
-                self.critic_layers >= 1,
-                "critic_layers",
-                "at least 1",
-                self.critic_layers.to_string(),
-            ),
-            (
-                self.actor_layers >= 1,
-                "actor_layers",
-                "at least 1",
-                self.actor_layers.to_string(),
-            ),
-            (
-                self.batch_size >= 1,
-                "batch_size",
-                "at least 1",
-                self.batch_size.to_string(),
-            ),
-            (
-                (0.0..=1.0).contains(&self.discount),
-                "discount",
-                "in [0, 1]",
-                self.discount.to_string(),
-            ),
-            (
-                positive(self.policy_lr),
-                "policy_lr",
-                "a finite positive number",
-                self.policy_lr.to_string(),
-            ),
-            (
-                positive(self.qf_lr),
-                "qf_lr",
-                "a finite positive number",
-                self.qf_lr.to_string(),
-            ),
-            (
-                positive(self.adam_epsilon),
-                "adam_epsilon",
-                "a finite positive number",
-                self.adam_epsilon.to_string(),
-            ),
-            (
-                self.tau > 0.0 && self.tau <= 1.0,
-                "tau",
-                "in (0, 1]",
-                self.tau.to_string(),
-            ),
-            (
-                self.alpha_multiplier.is_finite() && self.alpha_multiplier >= 0.0,
-                "alpha_multiplier",
-                "a finite non-negative number",
-                self.alpha_multiplier.to_string(),
-            ),
-            (
-                self.n_actions >= 1,
-                "n_actions",
-                "at least 1",
-                self.n_actions.to_string(),
-            ),
-            (
-                positive(self.temperature),
-                "temperature",
-                "a finite positive number",
-                self.temperature.to_string(),
-            ),
-            (
-                self.cql_alpha.is_finite() && self.cql_alpha >= 0.0,
-                "cql_alpha",
-                "a finite non-negative number",
-                self.cql_alpha.to_string(),
-            ),
-            (
-                self.target_action_gap.is_finite(),
-                "target_action_gap",
-                "finite",
-                self.target_action_gap.to_string(),
-            ),
-            (
-                self.steps >= 1,
-                "steps",
-                "at least 1",
-                self.steps.to_string(),
-            ),
-        ];
-        match checks.into_iter().find(|(ok, ..)| !ok) {
-            Some((_, field, rule, value)) => Err(format!("{field} must be {rule}, got {value}")),
-            None => Ok(()),
-        }
+        at_least("hidden", self.hidden, 1)?;
+        at_least("critic_layers", self.critic_layers, 1)?;
+        at_least("actor_layers", self.actor_layers, 1)?;
+        at_least("batch_size", self.batch_size, 1)?;
+        unit("discount", self.discount)?;
+        positive("policy_lr", self.policy_lr)?;
+        positive("qf_lr", self.qf_lr)?;
+        positive("adam_epsilon", self.adam_epsilon)?;
+        polyak("tau", self.tau)?;
+        non_negative("alpha_multiplier", self.alpha_multiplier)?;
+        at_least("n_actions", self.n_actions, 1)?;
+        positive("temperature", self.temperature)?;
+        non_negative("cql_alpha", self.cql_alpha)?;
+        require(
+            self.target_action_gap.is_finite(),
+            "target_action_gap",
+            "finite",
+            self.target_action_gap,
+        )?;
+        at_least("steps", self.steps, 1)
     }
 
     /// CORL's `configs/offline/cql/maze2d/*.yaml`: the Lagrange version, α 10, gap 5.

@@ -12,6 +12,7 @@
 //!    mean(w · −log π(a|s)) for the Gaussian actor, mean(w · ‖π(s) − a‖²) for the
 //!    deterministic one; Adam step at the cosine-annealed rate lr·½(1 + cos(π·t/T))
 
+use crate::field_check::{at_least, non_negative, polyak, positive, require, unit};
 use burn::config::Config;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -85,97 +86,25 @@ pub struct IqlConfig {
 impl IqlConfig {
     /// Every field in its valid range, whichever flag or override set it.
     pub fn validate(&self) -> Result<(), String> {
-        let positive = |v: f64| v.is_finite() && v > 0.0;
-        let checks: [(bool, &str, &str, String); 14] = [
-            (
-                self.hidden >= 1,
-                "hidden",
-                "at least 1",
-                self.hidden.to_string(),
-            ),
-            (
-                self.hidden_layers >= 1,
-                "hidden_layers",
-                "at least 1",
-                self.hidden_layers.to_string(),
-            ),
-            (
-                self.batch_size >= 1,
-                "batch_size",
-                "at least 1",
-                self.batch_size.to_string(),
-            ),
-            (
-                (0.0..=1.0).contains(&self.discount),
-                "discount",
-                "in [0, 1]",
-                self.discount.to_string(),
-            ),
-            (
-                positive(self.actor_lr),
-                "actor_lr",
-                "a finite positive number",
-                self.actor_lr.to_string(),
-            ),
-            (
-                positive(self.qf_lr),
-                "qf_lr",
-                "a finite positive number",
-                self.qf_lr.to_string(),
-            ),
-            (
-                positive(self.vf_lr),
-                "vf_lr",
-                "a finite positive number",
-                self.vf_lr.to_string(),
-            ),
-            (
-                positive(self.adam_epsilon),
-                "adam_epsilon",
-                "a finite positive number",
-                self.adam_epsilon.to_string(),
-            ),
-            (
-                self.tau > 0.0 && self.tau <= 1.0,
-                "tau",
-                "in (0, 1]",
-                self.tau.to_string(),
-            ),
-            (
-                self.beta.is_finite() && self.beta >= 0.0,
-                "beta",
-                "a finite non-negative number",
-                self.beta.to_string(),
-            ),
-            (
-                self.expectile > 0.0 && self.expectile < 1.0,
-                "expectile",
-                "in (0, 1)",
-                self.expectile.to_string(),
-            ),
-            (
-                positive(self.max_weight),
-                "max_weight",
-                "a finite positive number",
-                self.max_weight.to_string(),
-            ),
-            (
-                positive(self.max_action),
-                "max_action",
-                "a finite positive number",
-                self.max_action.to_string(),
-            ),
-            (
-                self.steps >= 1,
-                "steps",
-                "at least 1",
-                self.steps.to_string(),
-            ),
-        ];
-        match checks.into_iter().find(|(ok, ..)| !ok) {
-            Some((_, field, rule, value)) => Err(format!("{field} must be {rule}, got {value}")),
-            None => Ok(()),
-        }
+        at_least("hidden", self.hidden, 1)?;
+        at_least("hidden_layers", self.hidden_layers, 1)?;
+        at_least("batch_size", self.batch_size, 1)?;
+        unit("discount", self.discount)?;
+        positive("actor_lr", self.actor_lr)?;
+        positive("qf_lr", self.qf_lr)?;
+        positive("vf_lr", self.vf_lr)?;
+        positive("adam_epsilon", self.adam_epsilon)?;
+        polyak("tau", self.tau)?;
+        non_negative("beta", self.beta)?;
+        require(
+            self.expectile > 0.0 && self.expectile < 1.0,
+            "expectile",
+            "in (0, 1)",
+            self.expectile,
+        )?;
+        positive("max_weight", self.max_weight)?;
+        positive("max_action", self.max_action)?;
+        at_least("steps", self.steps, 1)
     }
 
     pub fn actor_config(&self, state_dim: usize, action_dim: usize) -> GaussianActorConfig {

@@ -17,6 +17,7 @@ pub mod devices;
 pub mod diagnostics;
 pub mod dropout;
 pub mod eval;
+mod field_check;
 pub mod gaussian_actor;
 pub mod gpt_block;
 pub mod grad_clip;

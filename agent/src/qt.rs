@@ -25,6 +25,7 @@ use crate::critic::{CriticConfig, TwinCritic};
 use crate::ctp::{Ctp, CtpConfig, CtpOutput};
 use crate::device_rng;
 use crate::dropout::DropoutRng;
+use crate::field_check::{at_least, non_negative, polyak, positive, require, unit};
 use crate::grad_clip::clip_global_norm;
 use crate::grad_sum::sum_gradients;
 use crate::sampler::{SamplerConfig, WindowBatch};
@@ -201,151 +202,49 @@ pub struct QtConfig {
     pub seed: u64,
 }
 
-/// `Err` naming `field` unless `ok`.
-fn require(ok: bool, field: &str, rule: &str, value: impl std::fmt::Display) -> Result<(), String> {
-    if ok {
-        Ok(())
-    } else {
-        Err(format!("{field} must be {rule}, got {value}"))
-    }
-}
-
 impl QtConfig {
     /// Every field in its valid range, whichever flag or override set it.
     pub fn validate(&self) -> Result<(), String> {
-        let finite_non_negative = |v: f64| v.is_finite() && v >= 0.0;
-        let finite_positive = |v: f64| v.is_finite() && v > 0.0;
-        let unit = |v: f64| (0.0..=1.0).contains(&v);
-        require(self.hidden >= 1, "hidden", "at least 1", self.hidden)?;
-        require(self.layers >= 1, "layers", "at least 1", self.layers)?;
+        at_least("hidden", self.hidden, 1)?;
+        at_least("layers", self.layers, 1)?;
         require(
             self.heads >= 1 && self.hidden.is_multiple_of(self.heads),
             "heads",
             &format!("at least 1 and divide hidden ({})", self.hidden),
             self.heads,
         )?;
-        require(self.context >= 2, "context", "at least 2", self.context)?;
-        require(
-            self.max_timestep >= 1,
-            "max_timestep",
-            "at least 1",
-            self.max_timestep,
-        )?;
+        at_least("context", self.context, 2)?;
+        at_least("max_timestep", self.max_timestep, 1)?;
         require(
             (0.0..1.0).contains(&self.dropout),
             "dropout",
             "in [0, 1)",
             self.dropout,
         )?;
-        require(
-            finite_non_negative(self.transformer_init_std),
-            "transformer_init_std",
-            "a finite non-negative number",
-            self.transformer_init_std,
-        )?;
-        require(
-            self.critic_hidden >= 1,
-            "critic_hidden",
-            "at least 1",
-            self.critic_hidden,
-        )?;
-        require(
-            self.critic_layers >= 1,
-            "critic_layers",
-            "at least 1",
-            self.critic_layers,
-        )?;
-        require(
-            self.batch_size >= 1,
-            "batch_size",
-            "at least 1",
-            self.batch_size,
-        )?;
+        non_negative("transformer_init_std", self.transformer_init_std)?;
+        at_least("critic_hidden", self.critic_hidden, 1)?;
+        at_least("critic_layers", self.critic_layers, 1)?;
+        at_least("batch_size", self.batch_size, 1)?;
         require(
             (1..=self.batch_size).contains(&self.micro_batches),
             "micro_batches",
             &format!("between 1 and the batch size ({})", self.batch_size),
             self.micro_batches,
         )?;
-        require(
-            finite_positive(self.learning_rate),
-            "learning_rate",
-            "a finite positive number",
-            self.learning_rate,
-        )?;
-        require(
-            finite_non_negative(self.actor_weight_decay),
-            "actor_weight_decay",
-            "a finite non-negative number",
-            self.actor_weight_decay,
-        )?;
-        require(
-            finite_positive(self.adam_epsilon),
-            "adam_epsilon",
-            "a finite positive number",
-            self.adam_epsilon,
-        )?;
-        require(
-            self.lr_decay_period >= 1,
-            "lr_decay_period",
-            "at least 1",
-            self.lr_decay_period,
-        )?;
-        require(
-            self.lr_decay_every >= 1,
-            "lr_decay_every",
-            "at least 1",
-            self.lr_decay_every,
-        )?;
-        require(
-            finite_positive(self.grad_norm),
-            "grad_norm",
-            "a finite positive number",
-            self.grad_norm,
-        )?;
-        require(self.steps >= 1, "steps", "at least 1", self.steps)?;
-        require(
-            unit(self.discount as f64),
-            "discount",
-            "in [0, 1]",
-            self.discount,
-        )?;
-        require(
-            self.tau > 0.0 && self.tau <= 1.0,
-            "tau",
-            "in (0, 1]",
-            self.tau,
-        )?;
-        require(
-            unit(self.ema_decay),
-            "ema_decay",
-            "in [0, 1]",
-            self.ema_decay,
-        )?;
-        require(
-            self.ema_every >= 1,
-            "ema_every",
-            "at least 1",
-            self.ema_every,
-        )?;
-        require(
-            finite_non_negative(self.state_loss_weight),
-            "state_loss_weight",
-            "a finite non-negative number",
-            self.state_loss_weight,
-        )?;
-        require(
-            finite_non_negative(self.eta),
-            "eta",
-            "a finite non-negative number",
-            self.eta,
-        )?;
-        require(
-            finite_positive(self.rtg_scale as f64),
-            "rtg_scale",
-            "a finite positive number",
-            self.rtg_scale,
-        )?;
+        positive("learning_rate", self.learning_rate)?;
+        non_negative("actor_weight_decay", self.actor_weight_decay)?;
+        positive("adam_epsilon", self.adam_epsilon)?;
+        at_least("lr_decay_period", self.lr_decay_period, 1)?;
+        at_least("lr_decay_every", self.lr_decay_every, 1)?;
+        positive("grad_norm", self.grad_norm)?;
+        at_least("steps", self.steps, 1)?;
+        unit("discount", self.discount)?;
+        polyak("tau", self.tau)?;
+        unit("ema_decay", self.ema_decay)?;
+        at_least("ema_every", self.ema_every, 1)?;
+        non_negative("state_loss_weight", self.state_loss_weight)?;
+        non_negative("eta", self.eta)?;
+        positive("rtg_scale", self.rtg_scale)?;
         require(
             !self.rtg_targets.is_empty() && self.rtg_targets.iter().all(|t| t.is_finite()),
             "rtg_targets",

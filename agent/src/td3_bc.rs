@@ -11,6 +11,7 @@
 //!    λ = α / mean|Q1(s, π(s))| (detached); actor loss −λ·mean Q1(s, π(s)) + MSE(π(s), a);
 //!    Adam step of the actor; Polyak Q′ ← (1 − τ)Q′ + τQ, π′ ← (1 − τ)π′ + τπ
 
+use crate::field_check::{at_least, non_negative, polyak, positive, unit};
 use burn::config::Config;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -76,92 +77,19 @@ pub struct Td3BcConfig {
 impl Td3BcConfig {
     /// Every field in its valid range, whichever flag or override set it.
     pub fn validate(&self) -> Result<(), String> {
-        let positive = |v: f64| v.is_finite() && v > 0.0;
-        let non_negative = |v: f64| v.is_finite() && v >= 0.0;
-        let checks: [(bool, &str, &str, String); 13] = [
-            (
-                self.hidden >= 1,
-                "hidden",
-                "at least 1",
-                self.hidden.to_string(),
-            ),
-            (
-                self.hidden_layers >= 1,
-                "hidden_layers",
-                "at least 1",
-                self.hidden_layers.to_string(),
-            ),
-            (
-                self.batch_size >= 1,
-                "batch_size",
-                "at least 1",
-                self.batch_size.to_string(),
-            ),
-            (
-                (0.0..=1.0).contains(&self.discount),
-                "discount",
-                "in [0, 1]",
-                self.discount.to_string(),
-            ),
-            (
-                positive(self.lr),
-                "lr",
-                "a finite positive number",
-                self.lr.to_string(),
-            ),
-            (
-                positive(self.adam_epsilon),
-                "adam_epsilon",
-                "a finite positive number",
-                self.adam_epsilon.to_string(),
-            ),
-            (
-                self.tau > 0.0 && self.tau <= 1.0,
-                "tau",
-                "in (0, 1]",
-                self.tau.to_string(),
-            ),
-            (
-                non_negative(self.policy_noise),
-                "policy_noise",
-                "a finite non-negative number",
-                self.policy_noise.to_string(),
-            ),
-            (
-                non_negative(self.noise_clip),
-                "noise_clip",
-                "a finite non-negative number",
-                self.noise_clip.to_string(),
-            ),
-            (
-                self.policy_freq >= 1,
-                "policy_freq",
-                "at least 1",
-                self.policy_freq.to_string(),
-            ),
-            (
-                non_negative(self.alpha),
-                "alpha",
-                "a finite non-negative number",
-                self.alpha.to_string(),
-            ),
-            (
-                positive(self.max_action),
-                "max_action",
-                "a finite positive number",
-                self.max_action.to_string(),
-            ),
-            (
-                self.steps >= 1,
-                "steps",
-                "at least 1",
-                self.steps.to_string(),
-            ),
-        ];
-        match checks.into_iter().find(|(ok, ..)| !ok) {
-            Some((_, field, rule, value)) => Err(format!("{field} must be {rule}, got {value}")),
-            None => Ok(()),
-        }
+        at_least("hidden", self.hidden, 1)?;
+        at_least("hidden_layers", self.hidden_layers, 1)?;
+        at_least("batch_size", self.batch_size, 1)?;
+        unit("discount", self.discount)?;
+        positive("lr", self.lr)?;
+        positive("adam_epsilon", self.adam_epsilon)?;
+        polyak("tau", self.tau)?;
+        non_negative("policy_noise", self.policy_noise)?;
+        non_negative("noise_clip", self.noise_clip)?;
+        at_least("policy_freq", self.policy_freq, 1)?;
+        non_negative("alpha", self.alpha)?;
+        positive("max_action", self.max_action)?;
+        at_least("steps", self.steps, 1)
     }
 
     pub fn actor_config(&self, state_dim: usize, action_dim: usize) -> DeterministicActorConfig {
