@@ -7,11 +7,14 @@ use anyhow::Result;
 use burn::tensor::Device;
 use qtbench_agent::checkpoint;
 use qtbench_agent::critic::TwinCritic;
+use qtbench_agent::gaussian_actor::GaussianActor;
 use qtbench_agent::presets::task_hyperparameters;
+use qtbench_agent::tanh_gaussian::TanhGaussianActor;
 use qtbench_agent::{
-    evaluate, evaluate_actor, CqlConfig, CqlTrainer, CriticProbe, CriticReport, EvalConfig,
-    EvalResult, IqlConfig, IqlTrainer, Method, QtConfig, QtTrainer, Selection, StatePolicy,
-    Td3BcConfig, Td3BcTrainer, TransitionBatch, TransitionSampler, WindowSampler,
+    evaluate, evaluate_actor, CqlConfig, CqlMetrics, CqlTrainer, CriticProbe, CriticReport,
+    DeterministicActor, EvalConfig, EvalResult, IqlConfig, IqlMetrics, IqlTrainer, Method,
+    QtConfig, QtTrainer, Selection, StatePolicy, Td3BcConfig, Td3BcMetrics, Td3BcTrainer,
+    TransitionBatch, TransitionSampler, WindowSampler,
 };
 use qtbench_datasets::{Dataset, Manifest};
 use rand::SeedableRng;
@@ -319,15 +322,50 @@ impl TransitionData {
     }
 }
 
-/// CQL on single transitions.
-pub(crate) struct CqlLearner {
-    trainer: CqlTrainer,
-    data: TransitionData,
+/// What the loop needs from a trainer of single transitions (CQL, TD3+BC, IQL), so one
+/// [`TransitionLearner`] drives all three.
+pub(crate) trait TransitionTrainer: Sized {
+    type Config: Clone;
+    type Metrics: serde::Serialize;
+    type Actor: StatePolicy;
+
+    fn start(config: &Self::Config, state_dim: usize, action_dim: usize, device: &Device) -> Self;
+    fn load(
+        config: &Self::Config,
+        state_dim: usize,
+        action_dim: usize,
+        device: &Device,
+        dir: &Path,
+    ) -> Result<(Self, RunSummary), checkpoint::CheckpointError>;
+    fn save(&self, summary: &RunSummary, dir: &Path) -> Result<(), checkpoint::CheckpointError>;
+    /// The data settings the transitions are read with: (delayed reward, discount, seed).
+    fn data_settings(config: &Self::Config) -> (bool, f64, u64);
+    /// A factor the dataset's rewards are scaled by before training, if the method scales them.
+    fn reward_scale(_config: &Self::Config, _dataset: &Dataset) -> Option<f32> {
+        None
+    }
+    fn steps_done(&self) -> usize;
+    fn batch_size(&self) -> usize;
+    fn train_step(&mut self, batch: &TransitionBatch) -> Self::Metrics;
+    /// The progress bar's message and the recording's scalars for one step's metrics.
+    fn describe(metrics: &Self::Metrics) -> (String, Vec<(&'static str, f64)>);
+    fn inference_models(&self) -> (Self::Actor, TwinCritic);
 }
 
-impl CqlLearner {
+/// A Markovian method on single transitions.
+pub(crate) struct TransitionLearner<T: TransitionTrainer> {
+    trainer: T,
+    data: TransitionData,
+    seed: u64,
+}
+
+pub(crate) type CqlLearner = TransitionLearner<CqlTrainer>;
+pub(crate) type Td3BcLearner = TransitionLearner<Td3BcTrainer>;
+pub(crate) type IqlLearner = TransitionLearner<IqlTrainer>;
+
+impl<T: TransitionTrainer> TransitionLearner<T> {
     pub(crate) fn open(
-        config: &CqlConfig,
+        config: &T::Config,
         dataset: &Dataset,
         episodes: usize,
         ckpt_dir: &Path,
@@ -341,55 +379,43 @@ impl CqlLearner {
         let (trainer, summary) = resume_or_start(
             ckpt_dir,
             restart,
-            || checkpoint::load_cql(config, s, a, device, ckpt_dir),
-            || CqlTrainer::new(config.clone(), s, a, device),
+            || T::load(config, s, a, device, ckpt_dir),
+            || T::start(config, s, a, device),
         )?;
-        let data = TransitionData::new(
-            dataset,
-            config.delayed_reward,
-            config.discount,
-            config.seed,
-            episodes,
-            device,
-        );
-        Ok((Self { trainer, data }, summary))
+        let (delayed_reward, discount, seed) = T::data_settings(config);
+        let mut data =
+            TransitionData::new(dataset, delayed_reward, discount, seed, episodes, device);
+        if let Some(scale) = T::reward_scale(config, dataset) {
+            data.sampler.scale_rewards(scale);
+        }
+        Ok((
+            Self {
+                trainer,
+                data,
+                seed,
+            },
+            summary,
+        ))
     }
 }
 
-impl Learner for CqlLearner {
+impl<T: TransitionTrainer> Learner for TransitionLearner<T> {
     fn step(&self) -> usize {
-        self.trainer.step
+        self.trainer.steps_done()
     }
 
     fn train_step(&mut self) -> StepReport {
-        let config = &self.trainer.config;
-        let batch = self
-            .data
-            .batch(config.seed, self.trainer.step, config.batch_size);
+        let batch = self.data.batch(
+            self.seed,
+            self.trainer.steps_done(),
+            self.trainer.batch_size(),
+        );
         let m = self.trainer.train_step(&batch);
+        let (message, scalars) = T::describe(&m);
         StepReport {
-            metrics: serde_json::to_value(m).expect("serialisable"),
-            message: format!(
-                "Q data {:.2} π(s) {:.2} π(s′) {:.2} rand {:.2} gap {:.2} α {:.3} α′ {:.2}",
-                m.average_qf1,
-                m.cql_q1_current_actions,
-                m.cql_q1_next_actions,
-                m.cql_q1_rand,
-                m.cql_qf1_diff,
-                m.alpha,
-                m.alpha_prime
-            ),
-            scalars: vec![
-                ("train/critic_loss", m.qf1_loss),
-                ("train/mean_q", m.average_qf1),
-                ("train/cql_q1_current_actions", m.cql_q1_current_actions),
-                ("train/cql_q1_next_actions", m.cql_q1_next_actions),
-                ("train/cql_q1_rand", m.cql_q1_rand),
-                ("train/cql_gap", m.cql_qf1_diff),
-                ("train/alpha", m.alpha),
-                ("train/alpha_prime", m.alpha_prime),
-                ("train/policy_loss", m.policy_loss),
-            ],
+            metrics: serde_json::to_value(&m).expect("serialisable"),
+            message,
+            scalars,
         }
     }
 
@@ -404,177 +430,143 @@ impl Learner for CqlLearner {
     }
 
     fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()> {
-        Ok(checkpoint::save_cql(&self.trainer, summary, dir)?)
+        Ok(self.trainer.save(summary, dir)?)
     }
 }
 
-/// TD3+BC on single transitions.
-pub(crate) struct Td3BcLearner {
-    trainer: Td3BcTrainer,
-    data: TransitionData,
-}
-
-impl Td3BcLearner {
-    pub(crate) fn open(
-        config: &Td3BcConfig,
-        dataset: &Dataset,
-        episodes: usize,
-        ckpt_dir: &Path,
-        restart: bool,
-        device: &Device,
-    ) -> Result<(Self, Option<RunSummary>)> {
-        let (s, a) = (
-            dataset.manifest.observation_dim,
-            dataset.manifest.action_dim,
-        );
-        let (trainer, summary) = resume_or_start(
-            ckpt_dir,
-            restart,
-            || checkpoint::load_td3bc(config, s, a, device, ckpt_dir),
-            || Td3BcTrainer::new(config.clone(), s, a, device),
-        )?;
-        let data = TransitionData::new(
-            dataset,
-            config.delayed_reward,
-            config.discount,
-            config.seed,
-            episodes,
-            device,
-        );
-        Ok((Self { trainer, data }, summary))
-    }
-}
-
-impl Learner for Td3BcLearner {
-    fn step(&self) -> usize {
-        self.trainer.step
-    }
-
-    fn train_step(&mut self) -> StepReport {
-        let config = &self.trainer.config;
-        let batch = self
-            .data
-            .batch(config.seed, self.trainer.step, config.batch_size);
-        let m = self.trainer.train_step(&batch);
-        StepReport {
-            metrics: serde_json::to_value(m).expect("serialisable"),
-            message: format!(
-                "critic {:.3} Q data {:.2} π {:.2} λ {:.3} bc {:.4}",
-                m.critic_loss, m.mean_q, m.q_policy, m.lambda, m.bc_mse
-            ),
-            scalars: vec![
-                ("train/critic_loss", m.critic_loss),
-                ("train/mean_q", m.mean_q),
-                ("train/q_policy", m.q_policy),
-                ("train/lambda", m.lambda),
-                ("train/bc_mse", m.bc_mse),
-                ("train/actor_loss", m.actor_loss),
-            ],
+/// The half of [`TransitionTrainer`] that is the same for every trainer here: its config's
+/// `delayed_reward`, `discount`, `seed` and `batch_size`, its `step` counter, its inherent
+/// `new`, `train_step` and `inference_models`, and its checkpoint functions.
+macro_rules! transition_trainer_plumbing {
+    ($load:path, $save:path) => {
+        fn start(config: &Self::Config, s: usize, a: usize, device: &Device) -> Self {
+            Self::new(config.clone(), s, a, device)
         }
-    }
-
-    fn evaluate(&self, on_step: &mut dyn FnMut(usize, &[Vec<f32>])) -> Result<EvalResult> {
-        self.data
-            .evaluate(&self.trainer.inference_models().0, on_step)
-    }
-
-    fn diagnose(&self) -> Option<Diagnostic> {
-        let (actor, critic) = self.trainer.inference_models();
-        Some(self.data.diagnose(&actor, &critic))
-    }
-
-    fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()> {
-        Ok(checkpoint::save_td3bc(&self.trainer, summary, dir)?)
-    }
-}
-
-/// IQL on single transitions (rewards scaled as CORL's config for the dataset says).
-pub(crate) struct IqlLearner {
-    trainer: IqlTrainer,
-    data: TransitionData,
-}
-
-impl IqlLearner {
-    pub(crate) fn open(
-        config: &IqlConfig,
-        dataset: &Dataset,
-        episodes: usize,
-        ckpt_dir: &Path,
-        restart: bool,
-        device: &Device,
-    ) -> Result<(Self, Option<RunSummary>)> {
-        let (s, a) = (
-            dataset.manifest.observation_dim,
-            dataset.manifest.action_dim,
-        );
-        let (trainer, summary) = resume_or_start(
-            ckpt_dir,
-            restart,
-            || checkpoint::load_iql(config, s, a, device, ckpt_dir),
-            || IqlTrainer::new(config.clone(), s, a, device),
-        )?;
-        let mut data = TransitionData::new(
-            dataset,
-            config.delayed_reward,
-            config.discount,
-            config.seed,
-            episodes,
-            device,
-        );
-        if config.normalize_reward {
-            data.sampler
-                .scale_rewards(qtbench_agent::iql::reward_scale(&dataset.transitions));
+        fn load(
+            config: &Self::Config,
+            s: usize,
+            a: usize,
+            device: &Device,
+            dir: &Path,
+        ) -> Result<(Self, RunSummary), checkpoint::CheckpointError> {
+            $load(config, s, a, device, dir)
         }
-        Ok((Self { trainer, data }, summary))
+        fn save(
+            &self,
+            summary: &RunSummary,
+            dir: &Path,
+        ) -> Result<(), checkpoint::CheckpointError> {
+            $save(self, summary, dir)
+        }
+        fn data_settings(c: &Self::Config) -> (bool, f64, u64) {
+            (c.delayed_reward, c.discount, c.seed)
+        }
+        fn steps_done(&self) -> usize {
+            self.step
+        }
+        fn batch_size(&self) -> usize {
+            self.config.batch_size
+        }
+        fn train_step(&mut self, batch: &TransitionBatch) -> Self::Metrics {
+            Self::train_step(self, batch)
+        }
+        fn inference_models(&self) -> (Self::Actor, TwinCritic) {
+            Self::inference_models(self)
+        }
+    };
+}
+
+impl TransitionTrainer for CqlTrainer {
+    type Config = CqlConfig;
+    type Metrics = CqlMetrics;
+    type Actor = TanhGaussianActor;
+
+    transition_trainer_plumbing!(checkpoint::load_cql, checkpoint::save_cql);
+
+    fn describe(m: &CqlMetrics) -> (String, Vec<(&'static str, f64)>) {
+        let message = format!(
+            "Q data {:.2} π(s) {:.2} π(s′) {:.2} rand {:.2} gap {:.2} α {:.3} α′ {:.2}",
+            m.average_qf1,
+            m.cql_q1_current_actions,
+            m.cql_q1_next_actions,
+            m.cql_q1_rand,
+            m.cql_qf1_diff,
+            m.alpha,
+            m.alpha_prime
+        );
+        let scalars = vec![
+            ("train/critic_loss", m.qf1_loss),
+            ("train/mean_q", m.average_qf1),
+            ("train/cql_q1_current_actions", m.cql_q1_current_actions),
+            ("train/cql_q1_next_actions", m.cql_q1_next_actions),
+            ("train/cql_q1_rand", m.cql_q1_rand),
+            ("train/cql_gap", m.cql_qf1_diff),
+            ("train/alpha", m.alpha),
+            ("train/alpha_prime", m.alpha_prime),
+            ("train/policy_loss", m.policy_loss),
+        ];
+        (message, scalars)
     }
 }
 
-impl Learner for IqlLearner {
-    fn step(&self) -> usize {
-        self.trainer.step
+impl TransitionTrainer for Td3BcTrainer {
+    type Config = Td3BcConfig;
+    type Metrics = Td3BcMetrics;
+    type Actor = DeterministicActor;
+
+    transition_trainer_plumbing!(checkpoint::load_td3bc, checkpoint::save_td3bc);
+
+    fn describe(m: &Td3BcMetrics) -> (String, Vec<(&'static str, f64)>) {
+        let message = format!(
+            "critic {:.3} Q data {:.2} π {:.2} λ {:.3} bc {:.4}",
+            m.critic_loss, m.mean_q, m.q_policy, m.lambda, m.bc_mse
+        );
+        let scalars = vec![
+            ("train/critic_loss", m.critic_loss),
+            ("train/mean_q", m.mean_q),
+            ("train/q_policy", m.q_policy),
+            ("train/lambda", m.lambda),
+            ("train/bc_mse", m.bc_mse),
+            ("train/actor_loss", m.actor_loss),
+        ];
+        (message, scalars)
+    }
+}
+
+/// IQL scales the rewards as CORL's config for the dataset says.
+impl TransitionTrainer for IqlTrainer {
+    type Config = IqlConfig;
+    type Metrics = IqlMetrics;
+    type Actor = GaussianActor;
+
+    transition_trainer_plumbing!(checkpoint::load_iql, checkpoint::save_iql);
+
+    fn reward_scale(config: &IqlConfig, dataset: &Dataset) -> Option<f32> {
+        config
+            .normalize_reward
+            .then(|| qtbench_agent::iql::reward_scale(&dataset.transitions))
     }
 
-    fn train_step(&mut self) -> StepReport {
-        let config = &self.trainer.config;
-        let batch = self
-            .data
-            .batch(config.seed, self.trainer.step, config.batch_size);
-        let m = self.trainer.train_step(&batch);
-        StepReport {
-            metrics: serde_json::to_value(m).expect("serialisable"),
-            message: format!(
-                "V {:.2} Q {:.2} adv {:.3} w {:.2} (clipped {:.0} %) actor {:.3}",
-                m.mean_v,
-                m.mean_q,
-                m.mean_advantage,
-                m.mean_weight,
-                100.0 * m.clipped_weights,
-                m.actor_loss
-            ),
-            scalars: vec![
-                ("train/value_loss", m.value_loss),
-                ("train/q_loss", m.q_loss),
-                ("train/actor_loss", m.actor_loss),
-                ("train/mean_v", m.mean_v),
-                ("train/mean_q", m.mean_q),
-                ("train/mean_advantage", m.mean_advantage),
-                ("train/mean_weight", m.mean_weight),
-            ],
-        }
-    }
-
-    fn evaluate(&self, on_step: &mut dyn FnMut(usize, &[Vec<f32>])) -> Result<EvalResult> {
-        self.data
-            .evaluate(&self.trainer.inference_models().0, on_step)
-    }
-
-    fn diagnose(&self) -> Option<Diagnostic> {
-        let (actor, critic) = self.trainer.inference_models();
-        Some(self.data.diagnose(&actor, &critic))
-    }
-
-    fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()> {
-        Ok(checkpoint::save_iql(&self.trainer, summary, dir)?)
+    fn describe(m: &IqlMetrics) -> (String, Vec<(&'static str, f64)>) {
+        let message = format!(
+            "V {:.2} Q {:.2} adv {:.3} w {:.2} (clipped {:.0} %) actor {:.3}",
+            m.mean_v,
+            m.mean_q,
+            m.mean_advantage,
+            m.mean_weight,
+            100.0 * m.clipped_weights,
+            m.actor_loss
+        );
+        let scalars = vec![
+            ("train/value_loss", m.value_loss),
+            ("train/q_loss", m.q_loss),
+            ("train/actor_loss", m.actor_loss),
+            ("train/mean_v", m.mean_v),
+            ("train/mean_q", m.mean_q),
+            ("train/mean_advantage", m.mean_advantage),
+            ("train/mean_weight", m.mean_weight),
+        ];
+        (message, scalars)
     }
 }
 
