@@ -3,26 +3,17 @@
 
 mod common;
 
-use burn::tensor::{Device, Tensor, TensorData};
-use common::{chain, flat, on_threads};
-use qtbench_agent::{IqlConfig, IqlTrainer, StatePolicy, TransitionBatch, TransitionSampler};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-
-fn t2(v: &[f32], rows: usize, cols: usize) -> Tensor<2> {
-    Tensor::from_data(TensorData::new(v.to_vec(), [rows, cols]), &Device::flex())
-}
+use burn::tensor::Device;
+use common::{
+    assert_chain_returns, chain, chain_q_and_actions, fixed_batches, flat, on_threads, t2,
+};
+use qtbench_agent::{IqlConfig, IqlTrainer, TransitionSampler};
 
 fn small() -> IqlConfig {
     IqlConfig::new()
         .with_hidden(32)
         .with_batch_size(64)
         .with_seed(3)
-}
-
-fn batches(sampler: &TransitionSampler, n: usize, size: usize) -> Vec<TransitionBatch> {
-    let mut rng = ChaCha8Rng::seed_from_u64(8);
-    (0..n).map(|_| sampler.sample(&mut rng, size)).collect()
 }
 
 /// Rewards do not depend on the action, so every action's Q, and V (their expectile), is the
@@ -41,38 +32,19 @@ fn on_a_chain_iql_values_states_at_their_return_and_acts_like_the_data() {
         .with_discount(gamma)
         .with_steps(3000);
     let mut trainer = IqlTrainer::new(config, 1, 1, &device);
-    for batch in batches(&sampler, 3000, 64) {
+    for batch in fixed_batches(&sampler, 3000, 64) {
         trainer.train_step(&batch);
     }
     let (actor, critic) = trainer.inference_models();
-    let states = sampler.batch(&(0..len).collect::<Vec<_>>()).states;
+    let (states, q, actions) = chain_q_and_actions(&sampler, len, &actor, &critic);
     let v = trainer
         .value_model()
         .forward(t2(&states, len, 1))
         .into_data()
         .try_to_vec::<f32>()
         .unwrap();
-    let q = critic
-        .min_q(t2(&states, len, 1), t2(&vec![0.5; len], len, 1))
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap();
-    for (t, (q, v)) in q.iter().zip(&v).enumerate() {
-        let mc = (1.0 - gamma.powi((len - t) as i32)) / (1.0 - gamma);
-        assert!(
-            (*q as f64 - mc).abs() < 0.1 * mc + 0.1,
-            "step {t}: Q(s, a_data) {q} vs return {mc}"
-        );
-        assert!(
-            (*v as f64 - mc).abs() < 0.1 * mc + 0.1,
-            "step {t}: V(s) {v} vs return {mc}"
-        );
-    }
-    let actions = actor
-        .act(t2(&states, len, 1))
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap();
+    assert_chain_returns(&q, gamma, "Q(s, a_data)");
+    assert_chain_returns(&v, gamma, "V(s)");
     assert!(
         actions.iter().all(|a| (0.15..=0.85).contains(a)),
         "the weighted regression keeps the policy inside the data's actions: {actions:?}"
@@ -86,7 +58,7 @@ fn iql_checkpoints_round_trip_and_resume_exactly() {
     let device = Device::flex();
     let sampler = TransitionSampler::new(&chain(5, 4), false);
     let config = small().with_steps(6);
-    let batches = batches(&sampler, 6, 16);
+    let batches = fixed_batches(&sampler, 6, 16);
     let mut straight = IqlTrainer::new(config.clone(), 1, 1, &device);
     let through: Vec<_> = batches.iter().map(|b| straight.train_step(b)).collect();
 
@@ -120,7 +92,7 @@ fn iql_checkpoints_round_trip_and_resume_exactly() {
 #[test]
 fn iql_training_does_not_depend_on_the_thread_count() {
     let sampler = TransitionSampler::new(&chain(5, 4), false);
-    let batches = batches(&sampler, 4, 32);
+    let batches = fixed_batches(&sampler, 4, 32);
     let run = |threads| {
         on_threads(threads, || {
             let mut trainer = IqlTrainer::new(small(), 1, 1, &Device::flex());

@@ -3,26 +3,15 @@
 
 mod common;
 
-use burn::tensor::{Device, Tensor, TensorData};
-use common::{chain, flat, on_threads};
-use qtbench_agent::{StatePolicy, Td3BcConfig, Td3BcTrainer, TransitionBatch, TransitionSampler};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-
-fn t2(v: &[f32], rows: usize, cols: usize) -> Tensor<2> {
-    Tensor::from_data(TensorData::new(v.to_vec(), [rows, cols]), &Device::flex())
-}
+use burn::tensor::Device;
+use common::{assert_chain_returns, chain, chain_q_and_actions, fixed_batches, flat, on_threads};
+use qtbench_agent::{Td3BcConfig, Td3BcTrainer, TransitionSampler};
 
 fn small() -> Td3BcConfig {
     Td3BcConfig::new()
         .with_hidden(32)
         .with_batch_size(64)
         .with_seed(3)
-}
-
-fn batches(sampler: &TransitionSampler, n: usize, size: usize) -> Vec<TransitionBatch> {
-    let mut rng = ChaCha8Rng::seed_from_u64(8);
-    (0..n).map(|_| sampler.sample(&mut rng, size)).collect()
 }
 
 /// Rewards do not depend on the action, so Q(s, a) at the data's actions is the discounted
@@ -38,28 +27,12 @@ fn on_a_chain_td3bc_values_data_actions_at_their_return_and_acts_like_the_data()
     let mut trainer = Td3BcTrainer::new(config, 1, 1, &device);
     // The targets move every 2nd step by τ 5e-3: the chain's 5 bootstraps take thousands of
     // steps to reach its start (at 1500, Q(s_0) is still 3.1 of 4.1).
-    for batch in batches(&sampler, 5000, 64) {
+    for batch in fixed_batches(&sampler, 5000, 64) {
         trainer.train_step(&batch);
     }
     let (actor, critic) = trainer.inference_models();
-    let states = sampler.batch(&(0..len).collect::<Vec<_>>()).states;
-    let q = critic
-        .min_q(t2(&states, len, 1), t2(&vec![0.5; len], len, 1))
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap();
-    for (t, q) in q.iter().enumerate() {
-        let mc = (1.0 - gamma.powi((len - t) as i32)) / (1.0 - gamma);
-        assert!(
-            (*q as f64 - mc).abs() < 0.1 * mc + 0.1,
-            "step {t}: Q(s, a_data) {q} vs return {mc}"
-        );
-    }
-    let actions = actor
-        .act(t2(&states, len, 1))
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap();
+    let (_, q, actions) = chain_q_and_actions(&sampler, len, &actor, &critic);
+    assert_chain_returns(&q, gamma, "Q(s, a_data)");
     assert!(
         actions.iter().all(|a| (0.15..=0.85).contains(a)),
         "the BC term keeps the policy inside the data's actions: {actions:?}"
@@ -73,7 +46,7 @@ fn td3bc_checkpoints_round_trip_and_resume_exactly() {
     let device = Device::flex();
     let sampler = TransitionSampler::new(&chain(5, 4), false);
     let config = small().with_steps(6);
-    let batches = batches(&sampler, 6, 16);
+    let batches = fixed_batches(&sampler, 6, 16);
     let mut straight = Td3BcTrainer::new(config.clone(), 1, 1, &device);
     let through: Vec<_> = batches.iter().map(|b| straight.train_step(b)).collect();
 
@@ -112,7 +85,7 @@ fn td3bc_checkpoints_round_trip_and_resume_exactly() {
 #[test]
 fn td3bc_training_does_not_depend_on_the_thread_count() {
     let sampler = TransitionSampler::new(&chain(5, 4), false);
-    let batches = batches(&sampler, 4, 32);
+    let batches = fixed_batches(&sampler, 4, 32);
     let run = |threads| {
         on_threads(threads, || {
             let mut trainer = Td3BcTrainer::new(small(), 1, 1, &Device::flex());

@@ -120,3 +120,56 @@ pub fn chain(len: usize, episodes: usize) -> qtbench_datasets::Transitions {
     }
     data
 }
+
+/// A `rows × cols` tensor of `v` on the CPU.
+pub fn t2(v: &[f32], rows: usize, cols: usize) -> Tensor<2> {
+    Tensor::from_data(
+        burn::tensor::TensorData::new(v.to_vec(), [rows, cols]),
+        &burn::tensor::Device::flex(),
+    )
+}
+
+/// `n` batches of `size` transitions from a fixed stream, the same in every test that asks.
+pub fn fixed_batches(
+    sampler: &qtbench_agent::TransitionSampler,
+    n: usize,
+    size: usize,
+) -> Vec<qtbench_agent::TransitionBatch> {
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+    (0..n).map(|_| sampler.sample(&mut rng, size)).collect()
+}
+
+/// Asserts that `values[t]` is within 10 % (+0.1) of the [`chain`]'s discounted return from
+/// step t: what a value learnt on it must converge to, since its reward ignores the action.
+pub fn assert_chain_returns(values: &[f32], gamma: f64, what: &str) {
+    let len = values.len();
+    for (t, v) in values.iter().enumerate() {
+        let mc = (1.0 - gamma.powi((len - t) as i32)) / (1.0 - gamma);
+        assert!(
+            (*v as f64 - mc).abs() < 0.1 * mc + 0.1,
+            "step {t}: {what} {v} vs return {mc}"
+        );
+    }
+}
+
+/// The chain's `len` states, Q at the data's mid action 0.5 and the actor's actions there.
+pub fn chain_q_and_actions(
+    sampler: &qtbench_agent::TransitionSampler,
+    len: usize,
+    actor: &impl qtbench_agent::StatePolicy,
+    critic: &qtbench_agent::critic::TwinCritic,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let states = sampler.batch(&(0..len).collect::<Vec<_>>()).states;
+    let q = critic
+        .min_q(t2(&states, len, 1), t2(&vec![0.5; len], len, 1))
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    let actions = actor
+        .act(t2(&states, len, 1))
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    (states, q, actions)
+}
