@@ -269,24 +269,31 @@ fn a_device_this_build_lacks_is_refused_with_the_feature_to_enable() {
     assert!(stderr(&o).contains("loading dataset"), "{}", stderr(&o));
 }
 
-/// TD3+BC through `train`, on the same data as the QT test, at CORL's settings and batch (256)
-/// on the small preset's 2×64 networks: it learns the dense umaze in 20k steps (a TD3+BC step
-/// of this size costs about a millisecond), logs its critic as CQL does, and resumes a finished
-/// run without training. The budget and batch were chosen on evaluation returns (seed 0: 41.9 ±
-/// 15.0 at 20k; at batch 64, −2.0 at 20k and 8.2 at 30k: its Q is nearly flat in the action
-/// until the critic has learnt, so the policy is mostly behaviour cloning), so this only
-/// guards that it learns.
-#[test]
-fn td3bc_learns_umaze_and_resumes() {
+/// What a Markovian method's end-to-end run left: its `result.json`, its log's lines, the
+/// first invocation's stderr, and the dense umaze it trained on (under `tmp`).
+struct MarkovianRun {
+    result: serde_json::Value,
+    lines: Vec<serde_json::Value>,
+    stderr: String,
+    data: std::path::PathBuf,
+    _tmp: tempfile::TempDir,
+}
+
+/// Trains `method` through `train` on the QT test's dense umaze at CORL's batch (256) on the
+/// small preset's 2×64 networks, 20k steps evaluated every 10k, and checks what every such
+/// method owes: a last score clearly above the random policy (10 and two standard errors),
+/// its log's training lines carrying `fields`, one critic probe per evaluation, and a second
+/// invocation resuming the finished run instead of training.
+fn markovian_learns_dense_umaze_and_resumes(method: &str, fields: &[&str]) -> MarkovianRun {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("umaze");
     collect_dense_umaze(&data);
-    let out = tmp.path().join("td3bc");
-    let train_td3bc = || {
+    let out = tmp.path().join(method);
+    let train_it = || {
         Command::new(env!("CARGO_BIN_EXE_train"))
             .args([
                 "--method",
-                "td3bc",
+                method,
                 "--steps",
                 "20000",
                 "--eval-every",
@@ -299,7 +306,7 @@ fn td3bc_learns_umaze_and_resumes() {
             .output()
             .unwrap()
     };
-    let run = train_td3bc();
+    let run = train_it();
     assert!(run.status.success(), "{}", stderr(&run));
     let result = result_of(&out);
     let last = &result["summary"]["last"][1];
@@ -307,40 +314,61 @@ fn td3bc_learns_umaze_and_resumes() {
         last["mean_normalized"].as_f64().unwrap(),
         last["stderr_normalized"].as_f64().unwrap(),
     );
-    eprintln!("TD3+BC umaze-dense: last {score:.1} ± {se:.1}");
+    eprintln!("{method} umaze-dense: last {score:.1} ± {se:.1}");
     assert!(
         score > 10.0 && score > 2.0 * se,
-        "TD3+BC's last normalised score {score} ± {se} is not clearly above random (0)"
+        "{method}'s last normalised score {score} ± {se} is not clearly above random (0)"
     );
-    assert_eq!(result["summary"]["method"], "td3bc");
-    assert_eq!(result["config"]["alpha"], 2.5);
-    let log = std::fs::read_to_string(out.join("log.jsonl")).unwrap();
-    let lines: Vec<serde_json::Value> = log
+    assert_eq!(result["summary"]["method"], method);
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(out.join("log.jsonl"))
+        .unwrap()
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     let train = lines.iter().find(|l| l["kind"] == "train").unwrap();
-    for field in [
-        "critic_loss",
-        "actor_loss",
-        "mean_q",
-        "q_policy",
-        "lambda",
-        "bc_mse",
-    ] {
+    for field in fields {
         assert!(train["metrics"][field].is_f64(), "{field}: {train}");
     }
     let probes = lines.iter().filter(|l| l["kind"] == "critic").count();
     assert_eq!(probes, 2, "one probe per evaluation");
-    assert!(stderr(&run).contains("Q at data"), "{}", stderr(&run));
 
-    let again = train_td3bc();
+    let again = train_it();
     assert!(again.status.success(), "{}", stderr(&again));
     assert!(stderr(&again).contains("resuming"), "{}", stderr(&again));
+    MarkovianRun {
+        result,
+        lines,
+        stderr: stderr(&run),
+        data,
+        _tmp: tmp,
+    }
+}
+
+/// TD3+BC at CORL's settings: it learns the dense umaze in 20k steps (a TD3+BC step of this
+/// size costs about a millisecond) and logs its critic as CQL does. The budget and batch were
+/// chosen on evaluation returns (seed 0: 41.9 ± 15.0 at 20k; at batch 64, −2.0 at 20k and 8.2
+/// at 30k: its Q is nearly flat in the action until the critic has learnt, so the policy is
+/// mostly behaviour cloning), so this only guards that it learns.
+#[test]
+fn td3bc_learns_umaze_and_resumes() {
+    let run = markovian_learns_dense_umaze_and_resumes(
+        "td3bc",
+        &[
+            "critic_loss",
+            "actor_loss",
+            "mean_q",
+            "q_policy",
+            "lambda",
+            "bc_mse",
+        ],
+    );
+    assert_eq!(run.result["config"]["alpha"], 2.5);
+    assert!(run.stderr.contains("Q at data"), "{}", run.stderr);
+    assert!(run.lines.iter().any(|l| l["kind"] == "eval"));
     // A transformer flag is refused by name.
     let refused = Command::new(env!("CARGO_BIN_EXE_train"))
         .args(["--method", "td3bc", "--eta", "1", "--dataset"])
-        .arg(&data)
+        .arg(&run.data)
         .output()
         .unwrap();
     assert!(!refused.status.success());
@@ -351,72 +379,25 @@ fn td3bc_learns_umaze_and_resumes() {
     );
 }
 
-/// IQL through `train`, on the same data, at CORL's maze2d settings and batch (256) on the
-/// small preset's 2×64 networks: it learns the dense umaze in 20k steps (seed 0: 26.2 ± 3.9,
-/// chosen on evaluation returns, so this only guards that it learns), logs CORL's fields and
-/// the critic probe, and resumes a finished run without training.
+/// IQL at CORL's maze2d settings: it learns the dense umaze in 20k steps (seed 0: 26.2 ± 3.9,
+/// chosen on evaluation returns, so this only guards that it learns) with the Gaussian actor
+/// and logs CORL's fields.
 #[test]
 fn iql_learns_umaze_and_resumes() {
-    let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("umaze");
-    collect_dense_umaze(&data);
-    let out = tmp.path().join("iql");
-    let train_iql = || {
-        Command::new(env!("CARGO_BIN_EXE_train"))
-            .args([
-                "--method",
-                "iql",
-                "--steps",
-                "20000",
-                "--eval-every",
-                "10000",
-            ])
-            .args(["--batch-size", "256", "--seed", "0", "--dataset"])
-            .arg(&data)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap()
-    };
-    let run = train_iql();
-    assert!(run.status.success(), "{}", stderr(&run));
-    let result = result_of(&out);
-    let last = &result["summary"]["last"][1];
-    let (score, se) = (
-        last["mean_normalized"].as_f64().unwrap(),
-        last["stderr_normalized"].as_f64().unwrap(),
+    let run = markovian_learns_dense_umaze_and_resumes(
+        "iql",
+        &[
+            "value_loss",
+            "q_loss",
+            "actor_loss",
+            "mean_v",
+            "mean_advantage",
+            "actor_lr",
+        ],
     );
-    eprintln!("IQL umaze-dense: last {score:.1} ± {se:.1}");
-    assert!(
-        score > 10.0 && score > 2.0 * se,
-        "IQL's last normalised score {score} ± {se} is not clearly above random (0)"
-    );
-    assert_eq!(result["summary"]["method"], "iql");
-    assert_eq!(result["config"]["expectile"], 0.7);
+    assert_eq!(run.result["config"]["expectile"], 0.7);
     assert_eq!(
-        result["config"]["deterministic"], false,
+        run.result["config"]["deterministic"], false,
         "maze2d: the Gaussian actor"
     );
-    let log = std::fs::read_to_string(out.join("log.jsonl")).unwrap();
-    let lines: Vec<serde_json::Value> = log
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    let train = lines.iter().find(|l| l["kind"] == "train").unwrap();
-    for field in [
-        "value_loss",
-        "q_loss",
-        "actor_loss",
-        "mean_v",
-        "mean_advantage",
-        "actor_lr",
-    ] {
-        assert!(train["metrics"][field].is_f64(), "{field}: {train}");
-    }
-    let probes = lines.iter().filter(|l| l["kind"] == "critic").count();
-    assert_eq!(probes, 2, "one probe per evaluation");
-
-    let again = train_iql();
-    assert!(again.status.success(), "{}", stderr(&again));
-    assert!(stderr(&again).contains("resuming"), "{}", stderr(&again));
 }
