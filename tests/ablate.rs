@@ -104,6 +104,16 @@ fn the_smoke_stitching_table_fills_every_cell_and_draws_its_picture() {
         "3 mazes × CQL, IQL, TD3+BC, DT, QDT, QT are the stitching table's: {listing}"
     );
     assert!(listing.contains("for the 66 runs left"), "{listing}");
+    let list = Command::new(env!("CARGO_BIN_EXE_ablate"))
+        .args(["list", "stitching", "--preset", "smoke", "--results"])
+        .arg(&results)
+        .output()
+        .unwrap();
+    let listing = String::from_utf8_lossy(&list.stdout);
+    assert!(
+        listing.contains("; 0.0 h for the 0 runs left"),
+        "a finished table has nothing left, not minus nothing: {listing}"
+    );
     #[cfg(feature = "rerun")]
     {
         let entities = recorded_entities(&rrd);
@@ -315,6 +325,21 @@ fn tuning_batch_sh_pairs_every_run_and_uses_only_tuning_seeds() {
     for name in runs.iter().filter(|n| n.contains("-b256-")) {
         assert!(
             runs.contains(&name.replace("-b256-", "-b64-")),
+            "{name} has no partner"
+        );
+    }
+}
+
+/// `scripts/diagnose-td3bc-alpha.sh` runs the quick tables' TD3+BC cell with and without its
+/// Q term on the six dense body datasets, each α 2.5 run beside the α 0 run of its dataset
+/// and seed.
+#[test]
+fn diagnose_td3bc_alpha_sh_pairs_every_run_and_uses_only_tuning_seeds() {
+    let runs = tuning_runs("diagnose-td3bc-alpha.sh");
+    assert_eq!(runs.len(), 36, "6 datasets × 2 weights × 3 seeds");
+    for name in runs.iter().filter(|n| n.contains("-a2.5-")) {
+        assert!(
+            runs.contains(&name.replace("-a2.5-", "-a0-")),
             "{name} has no partner"
         );
     }

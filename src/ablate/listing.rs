@@ -98,7 +98,8 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
             records.len(),
             copies,
             total / 3600.0,
-            left.iter().map(|r| seconds(r)).sum::<f64>() / 3600.0,
+            // Folded from +0: an empty `sum` of f64 is −0.0, printed "-0.0 h".
+            left.iter().map(|r| seconds(r)).fold(0.0, |sum, s| sum + s) / 3600.0,
             left.len()
         );
         let mut methods: Vec<&str> = Vec::new();
