@@ -4,7 +4,7 @@
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Initializer, Linear, LinearConfig};
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 /// The hidden layers' non-linearity.
@@ -80,8 +80,81 @@ impl QNetwork {
 /// The value and its slope are computed outside the autodiff graph, which then records one
 /// product and one sum, x·slope + (value − x·slope), whose gradient is exactly the slope:
 /// autodiff of the formula itself recorded seven operations and their backward passes (≈ 15 % of
-/// a small training step).
+/// a small training step). On the host both come from one pass over the activations
+/// ([`mish_parts`]); elsewhere from tensor ops ([`mish_by_tensor_ops`]), which make a dozen
+/// passes, each with its own buffer (22 % of a quick body cell's time, `docs/benchmarks.md`).
 pub fn mish(x: Tensor<2>) -> Tensor<2> {
+    if !crate::devices::is_host(&x.device()) {
+        return mish_by_tensor_ops(x);
+    }
+    let device = x.device();
+    let shape = x.shape();
+    let tracked = x.is_tracked();
+    let plain = x.clone().without_autodiff();
+    let inputs = plain
+        .into_data()
+        .try_into_vec::<f32>()
+        .expect("the critics compute in f32");
+    let parts = mish_parts(&inputs, tracked);
+    let tensor = |values: Vec<f32>| {
+        Tensor::<2>::from_data(
+            TensorData::new(values, shape.clone()),
+            &device.clone().inner(),
+        )
+    };
+    if tracked {
+        x * tensor(parts.slope).autodiff() + tensor(parts.offset).autodiff()
+    } else if x.is_autodiff() {
+        tensor(parts.value).autodiff()
+    } else {
+        tensor(parts.value)
+    }
+}
+
+/// Mish at each input and, where asked, its slope and the offset value − x·slope (empty
+/// otherwise).
+pub struct MishParts {
+    pub value: Vec<f32>,
+    pub slope: Vec<f32>,
+    pub offset: Vec<f32>,
+}
+
+/// [`MishParts`] of `inputs` in one pass, the slopes and offsets only `with_slope`.
+/// Each element follows [`mish_by_tensor_ops`]'s arithmetic step for step; a NaN input gives
+/// NaN (the clamp is written so that it does not turn NaN into 20).
+pub fn mish_parts(inputs: &[f32], with_slope: bool) -> MishParts {
+    let mut value = Vec::with_capacity(inputs.len());
+    let (mut slope, mut offset) = if with_slope {
+        (
+            Vec::with_capacity(inputs.len()),
+            Vec::with_capacity(inputs.len()),
+        )
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    for &x in inputs {
+        let e = if x > 20.0 { 20.0f32 } else { x }.exp();
+        let n = e * (e + 2.0);
+        let t = n / (n + 2.0);
+        let v = x * t;
+        value.push(v);
+        if with_slope {
+            let sigmoid = e / (e + 1.0);
+            let s = t + x * (-(t * t) + 1.0) * sigmoid;
+            slope.push(s);
+            offset.push(v - x * s);
+        }
+    }
+    MishParts {
+        value,
+        slope,
+        offset,
+    }
+}
+
+/// [`mish`] by burn's tensor ops, for devices other than the host (and as the host kernel's
+/// reference in tests).
+pub fn mish_by_tensor_ops(x: Tensor<2>) -> Tensor<2> {
     let plain = x.clone().without_autodiff();
     let e = plain.clone().clamp_max(20.0).exp();
     let n = e.clone() * (e.clone() + 2.0);
@@ -165,7 +238,72 @@ impl TwinCritic {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::TensorData;
+
+    /// The host's one-pass kernel against the tensor ops it replaces: values and gradients on
+    /// 4096 inputs spread over [−30, 30] and the edges (0, the clamp at 20, large values), on
+    /// an autodiff device and a plain one.
+    #[test]
+    fn the_host_mish_kernel_matches_the_tensor_ops() {
+        let mut xs: Vec<f32> = (0..4087)
+            .map(|i| ((i as f32 * 0.618_034).fract() - 0.5) * 60.0)
+            .collect();
+        xs.extend([0.0, -0.0, 19.999, 20.0, 20.001, 1e4, -1e4, 1e-8, -1e-8]);
+        let n = xs.len();
+        let run = |f: fn(Tensor<2>) -> Tensor<2>| {
+            let device = Device::flex().autodiff();
+            let x = Tensor::<2>::from_data(TensorData::new(xs.clone(), [64, n / 64]), &device)
+                .require_grad();
+            let y = f(x.clone());
+            // A non-uniform upstream gradient, so the slope is checked element by element.
+            let weights = Tensor::<2>::from_data(
+                TensorData::new((0..n).map(|i| 1.0 + (i % 7) as f32).collect(), [64, n / 64]),
+                &device,
+            );
+            let grads = (y.clone() * weights).sum().backward();
+            let grad = x
+                .grad(&grads)
+                .unwrap()
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap();
+            let plain = f(Tensor::<2>::from_data(
+                TensorData::new(xs.clone(), [64, n / 64]),
+                &Device::flex(),
+            ));
+            (
+                y.into_data().try_to_vec::<f32>().unwrap(),
+                grad,
+                plain.into_data().try_to_vec::<f32>().unwrap(),
+            )
+        };
+        assert_eq!(n % 64, 0, "the test's inputs fill a [64, _] tensor");
+        let (value, grad, plain) = run(mish);
+        let (value_ref, grad_ref, plain_ref) = run(mish_by_tensor_ops);
+        for i in 0..n {
+            let close = |a: f32, b: f32| (a - b).abs() <= 2e-6 * (1.0 + b.abs());
+            assert!(
+                close(value[i], value_ref[i]),
+                "mish({}) {} vs {}",
+                xs[i],
+                value[i],
+                value_ref[i]
+            );
+            assert!(close(plain[i], plain_ref[i]), "plain mish({})", xs[i]);
+            assert!(
+                close(grad[i], grad_ref[i]),
+                "mish'({}) {} vs {}",
+                xs[i],
+                grad[i],
+                grad_ref[i]
+            );
+        }
+        let nan = mish_parts(&[f32::NAN], true);
+        assert!(
+            nan.value[0].is_nan() && nan.slope[0].is_nan(),
+            "NaN stays NaN"
+        );
+        assert!(mish_parts(&[1.0], false).slope.is_empty());
+    }
 
     #[test]
     fn mish_matches_its_definition_and_its_derivative() {
