@@ -31,7 +31,7 @@ PHASES = [
 ]
 
 KERNELS = [
-    ("matrix multiply (gemm)", ["gemm"]),
+    ("matrix multiply (gemm, its operand packing and output clearing)", ["gemm"]),
     ("memory copy and fill (memmove, memset, tiled copies)", ["memmove", "memset", "memcpy", "copy_2d", "copy_"]),
     ("allocation (malloc, free)", ["malloc", "_int_free", "cfree", "free", "unlink_chunk", "alloc::"]),
     ("exp, log, tanh and other libm", ["expf", "logf", "tanhf", "__exp", "__log", "libm", "powf"]),
@@ -71,6 +71,12 @@ def classify(stack):
 
 def kernel(stack):
     leaf = stack[0] if stack else ""
+    # The gemm crate packs its operands into panels (memmove) and clears its output (memset)
+    # inside burn-flex's matmul: that is matrix multiplication's own cost.
+    if any(m in leaf for m in ("memmove", "memset", "memcpy")) and any(
+        "ops::matmul::" in frame for frame in stack[1:6]
+    ):
+        return KERNELS[0][0]
     for name, markers in KERNELS:
         if any(m in leaf for m in markers):
             return name
