@@ -2,9 +2,15 @@
 point-mass model in raw MuJoCo, with uniform random actions and resets at episode ends.
 
     python env_loop.py --env Hopper-v5|HalfCheetah-v5|Walker2d-v5|point-umaze [--steps 20000]
+    python env_loop.py --env Hopper-v5|HalfCheetah-v5|Walker2d-v5 --rollout [--steps 20000]
 
 `point-umaze` is D4RL's umaze point model (timestep 0.01, Euler, damping 1, gear 100) stepped
 from Python one `mj_step` at a time, as D4RL's `MazeEnv.step` does (velocity clipped to 5).
+`--rollout` steps the Gymnasium body's own MuJoCo model in C (`mujoco.rollout`, one thread, no
+Python per step): episodes of 1000 env steps (Gymnasium's time limit) of uniform random
+actions, each held for the env's `frame_skip` physics steps, from the env's reset state. It
+keeps stepping after a fall, where Gymnasium would reset: the physics alone, no rewards,
+observations or termination checks.
 Prints one JSON line: {"anchor": ..., "steps_per_s": ...}.
 """
 import argparse
@@ -16,6 +22,7 @@ import numpy as np
 parser = argparse.ArgumentParser()
 parser.add_argument("--env", required=True)
 parser.add_argument("--steps", type=int, default=20000)
+parser.add_argument("--rollout", action="store_true")
 args = parser.parse_args()
 rng = np.random.default_rng(0)
 
@@ -49,6 +56,28 @@ if args.env == "point-umaze":
             data.qpos[:] = [3.0, 1.0]
     rate = args.steps / (time.perf_counter() - start)
     version = "mujoco " + mujoco.__version__
+elif args.rollout:
+    import gymnasium
+    import mujoco
+    from mujoco import rollout
+
+    env = gymnasium.make(args.env)
+    env.reset(seed=0)
+    body = env.unwrapped
+    model, frame_skip = body.model, body.frame_skip
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    initial = np.empty(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, body.data, initial, spec)
+    episode = 1000
+    episodes = max(1, args.steps // episode)
+    low, high = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
+    actions = rng.uniform(low, high, (episodes, episode, model.nu))
+    control = np.repeat(actions, frame_skip, axis=1)
+    data = mujoco.MjData(model)
+    start = time.perf_counter()
+    rollout.rollout(model, data, np.tile(initial, (episodes, 1)), control)
+    rate = episodes * episode / (time.perf_counter() - start)
+    version = f"mujoco {mujoco.__version__} rollout, frame_skip {frame_skip}"
 else:
     import gymnasium
 
@@ -62,4 +91,5 @@ else:
             env.reset()
     rate = args.steps / (time.perf_counter() - start)
     version = "gymnasium " + gymnasium.__version__
-print(json.dumps({"anchor": args.env, "version": version, "steps_per_s": rate}))
+anchor = args.env + (" rollout" if args.rollout else "")
+print(json.dumps({"anchor": anchor, "version": version, "steps_per_s": rate}))

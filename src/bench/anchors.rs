@@ -159,19 +159,28 @@ impl Anchors {
         }
     }
 
-    /// Steps/s of a Gymnasium env or D4RL's point model (`point-umaze`).
+    /// Steps/s of a Gymnasium env or D4RL's point model (`point-umaze`), stepped from Python.
     pub(crate) fn env_rate(&self, env: &str, steps: usize) -> Result<f64> {
-        self.run(
-            "env_loop.py",
-            &[
-                "--env".into(),
-                env.into(),
-                "--steps".into(),
-                steps.to_string(),
-            ],
-            1,
-            "steps_per_s",
-        )
+        self.env_loop(env, steps, false)
+    }
+
+    /// Steps/s of a Gymnasium body's MuJoCo model stepped in C (`mujoco.rollout`): the
+    /// physics-only anchor, no Python per step.
+    pub(crate) fn rollout_rate(&self, env: &str, steps: usize) -> Result<f64> {
+        self.env_loop(env, steps, true)
+    }
+
+    fn env_loop(&self, env: &str, steps: usize, rollout: bool) -> Result<f64> {
+        let mut args = vec![
+            "--env".to_string(),
+            env.into(),
+            "--steps".into(),
+            steps.to_string(),
+        ];
+        if rollout {
+            args.push("--rollout".into());
+        }
+        self.run("env_loop.py", &args, 1, "steps_per_s")
     }
 }
 

@@ -162,11 +162,14 @@ pub(crate) fn bench_locomotion(
                 for round in 1..=ANCHOR_ROUNDS {
                     let rate = measure();
                     let anchor = anchors.env_rate(gymnasium, steps.min(50_000))?;
+                    let physics = anchors.rollout_rate(gymnasium, steps.clamp(1000, 50_000))?;
                     rows.push((
                         rate,
                         format!(
-                            "round {round}: {:.2}x Gymnasium {gymnasium} ({anchor:.0}/s, same run); ",
-                            rate / anchor
+                            "round {round}: {:.2}x Gymnasium {gymnasium} ({anchor:.0}/s), {:.2}x its \
+                             MuJoCo model in C (mujoco.rollout, {physics:.0}/s), same run; ",
+                            rate / anchor,
+                            rate / physics
                         ),
                     ));
                 }
