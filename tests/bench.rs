@@ -100,3 +100,31 @@ fn a_folder_without_the_harnesses_is_refused_before_anything_runs() {
     assert!(err.contains("--anchor-scripts"), "{err}");
     assert!(!dir.path().join("calls.txt").exists());
 }
+
+/// `bench kernels` times each fused kernel beside the burn ops it replaces, two rounds, and
+/// refuses an empty measurement.
+#[test]
+fn kernels_prints_both_sides_of_every_fused_kernel_twice() {
+    let out = Command::new(env!("CARGO_BIN_EXE_bench"))
+        .args(["kernels", "--calls", "2", "--rows", "16", "--cols", "8"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("kernel on [16 × 8]"), "{text}");
+    for kernel in ["value and slope", "value only"] {
+        let rows: Vec<&str> = text.lines().filter(|l| l.contains(kernel)).collect();
+        assert_eq!(rows.len(), 2, "{kernel}: one row per round\n{text}");
+        assert!(rows.iter().all(|r| r.contains('x')), "{text}");
+    }
+    let refused = Command::new(env!("CARGO_BIN_EXE_bench"))
+        .args(["kernels", "--calls", "0"])
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("at least 1"));
+}

@@ -119,37 +119,94 @@ pub struct MishParts {
     pub offset: Vec<f32>,
 }
 
-/// [`MishParts`] of `inputs` in one pass, the slopes and offsets only `with_slope`.
-/// Each element follows [`mish_by_tensor_ops`]'s arithmetic step for step; a NaN input gives
-/// NaN (the clamp is written so that it does not turn NaN into 20).
+/// [`MishParts`] of `inputs`, the slopes and offsets only `with_slope`, in passes over plain
+/// slices that the compiler vectorises (AVX2 where the CPU has it, chosen at run time; the
+/// code never fuses a multiply and an add, so both paths round alike). The exponential is
+/// [`exp_approx`]; the rest follows [`mish_by_tensor_ops`]'s arithmetic step for step. A NaN
+/// input gives NaN (the clamp is written so that it does not turn NaN into 20).
 pub fn mish_parts(inputs: &[f32], with_slope: bool) -> MishParts {
-    let mut value = Vec::with_capacity(inputs.len());
-    let (mut slope, mut offset) = if with_slope {
-        (
-            Vec::with_capacity(inputs.len()),
-            Vec::with_capacity(inputs.len()),
-        )
-    } else {
-        (Vec::new(), Vec::new())
-    };
-    for &x in inputs {
-        let e = if x > 20.0 { 20.0f32 } else { x }.exp();
-        let n = e * (e + 2.0);
-        let t = n / (n + 2.0);
-        let v = x * t;
-        value.push(v);
-        if with_slope {
-            let sigmoid = e / (e + 1.0);
-            let s = t + x * (-(t * t) + 1.0) * sigmoid;
-            slope.push(s);
-            offset.push(v - x * s);
-        }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 was just detected on this CPU.
+        return unsafe { mish_parts_avx2(inputs, with_slope) };
     }
+    mish_parts_portable(inputs, with_slope)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn mish_parts_avx2(inputs: &[f32], with_slope: bool) -> MishParts {
+    mish_parts_portable(inputs, with_slope)
+}
+
+#[inline(always)]
+fn mish_parts_portable(inputs: &[f32], with_slope: bool) -> MishParts {
+    let e: Vec<f32> = inputs
+        .iter()
+        .map(|&x| exp_approx(if x > 20.0 { 20.0 } else { x }))
+        .collect();
+    let value: Vec<f32> = inputs
+        .iter()
+        .zip(&e)
+        .map(|(&x, &e)| {
+            let n = e * (e + 2.0);
+            x * (n / (n + 2.0))
+        })
+        .collect();
+    if !with_slope {
+        return MishParts {
+            value,
+            slope: Vec::new(),
+            offset: Vec::new(),
+        };
+    }
+    let slope: Vec<f32> = inputs
+        .iter()
+        .zip(&e)
+        .map(|(&x, &e)| {
+            let n = e * (e + 2.0);
+            let t = n / (n + 2.0);
+            let sigmoid = e / (e + 1.0);
+            t + x * (-(t * t) + 1.0) * sigmoid
+        })
+        .collect();
+    let offset = value
+        .iter()
+        .zip(inputs.iter().zip(&slope))
+        .map(|(&v, (&x, &s))| v - x * s)
+        .collect();
     MishParts {
         value,
         slope,
         offset,
     }
+}
+
+/// eˣ in f32 without a libm call or a branch, so that a loop of it vectorises: Cephes' `expf`
+/// (x = k·ln 2 + r with |r| ≤ ln 2 / 2, a degree-5 polynomial in r, then 2ᵏ through the
+/// exponent bits),
+/// within 2 ulp of libm's over [−87, 88]. Inputs below −87 give e⁻⁸⁷ (not 0: Mish's terms
+/// there are below f32's resolution either way), above 88 give 2¹²⁷·e^r; NaN gives NaN.
+#[inline(always)]
+pub fn exp_approx(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    // 1.5·2²³: adding it rounds to the nearest integer, which its low mantissa bits then hold.
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.clamp(-87.0, 88.0);
+    let shifted = x * LOG2E + ROUND;
+    let k = shifted - ROUND;
+    let r = x - k * LN2_HI - k * LN2_LO;
+    let p = 1.987_569_1e-4;
+    let p = p * r + 1.398_199_9e-3;
+    let p = p * r + 8.333_452e-3;
+    let p = p * r + 4.166_579_6e-2;
+    let p = p * r + 1.666_666_5e-1;
+    let p = p * r + 0.5;
+    let y = p * (r * r) + r + 1.0;
+    let k_int = shifted.to_bits().wrapping_sub(ROUND.to_bits()) as i32;
+    y * f32::from_bits(((k_int + 127) as u32) << 23)
 }
 
 /// [`mish`] by burn's tensor ops, for devices other than the host (and as the host kernel's
@@ -303,6 +360,25 @@ mod tests {
             "NaN stays NaN"
         );
         assert!(mish_parts(&[1.0], false).slope.is_empty());
+    }
+
+    /// The vectorisable exponential against libm's over the range Mish feeds it, and at its
+    /// edges.
+    #[test]
+    fn exp_approx_is_within_two_ulp_of_libm() {
+        let mut worst = 0.0f64;
+        for i in 0..=200_000 {
+            let x = -87.0 + 107.0 * i as f32 / 200_000.0;
+            let (approx, exact) = (exp_approx(x) as f64, (x as f64).exp());
+            let ulp = (exact as f32).to_bits();
+            let ulp = (f32::from_bits(ulp + 1) - f32::from_bits(ulp)) as f64;
+            worst = worst.max((approx - exact).abs() / ulp);
+        }
+        assert!(worst <= 2.0, "worst error {worst} ulp");
+        assert_eq!(exp_approx(0.0), 1.0);
+        assert!(exp_approx(f32::NAN).is_nan());
+        assert!(exp_approx(-1e4) > 0.0 && exp_approx(-1e4) < 2e-38);
+        assert!(exp_approx(20.0).is_finite());
     }
 
     #[test]

@@ -3,6 +3,7 @@
 //! measurements (`measure`).
 
 mod anchors;
+mod kernels;
 mod measure;
 
 use std::path::PathBuf;
@@ -12,6 +13,7 @@ use clap::{Parser, Subcommand};
 use qtbench_agent::DeviceChoice;
 
 use anchors::Anchors;
+use kernels::bench_kernels;
 use measure::{bench_envs, bench_eval, bench_train, train_one};
 
 /// Measure qtbench's throughput on this machine.
@@ -96,6 +98,20 @@ pub enum What {
         #[arg(long, default_value_t = 10)]
         episodes: usize,
     },
+    /// Milliseconds per call of each fused host kernel beside the burn ops it replaces, on the
+    /// same activations in this process, alternating, two rounds (the critics' Mish: its value
+    /// and slope for a trained critic, its value alone for targets and inference).
+    Kernels {
+        /// Timed calls per measurement (after two warm-up calls).
+        #[arg(long, default_value_t = 200)]
+        calls: usize,
+        /// Rows of the activations (the quick bodies' critic sees 640: batch 64 × K 10).
+        #[arg(long, default_value_t = 640)]
+        rows: usize,
+        /// Columns of the activations (the quick bodies' critic width).
+        #[arg(long, default_value_t = 256)]
+        cols: usize,
+    },
     /// One measurement of `train` in this process (used by `train`).
     #[command(hide = true)]
     TrainOne {
@@ -148,6 +164,9 @@ pub fn run(args: Args) -> Result<()> {
                 args.device,
                 anchors.as_ref(),
             )
+        }
+        What::Kernels { calls, rows, cols } => {
+            qtbench_agent::on_tensor_threads(|| bench_kernels(calls, rows, cols))
         }
         What::Eval { episodes } => {
             let device = open(args.device)?;
