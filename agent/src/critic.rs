@@ -95,7 +95,7 @@ pub fn mish(x: Tensor<2>) -> Tensor<2> {
         .into_data()
         .try_into_vec::<f32>()
         .expect("the critics compute in f32");
-    let parts = mish_parts(&inputs, tracked);
+    let parts = mish_parts(inputs, tracked);
     let tensor = |values: Vec<f32>| {
         Tensor::<2>::from_data(
             TensorData::new(values, shape.clone()),
@@ -111,20 +111,20 @@ pub fn mish(x: Tensor<2>) -> Tensor<2> {
     }
 }
 
-/// Mish at each input and, where asked, its slope and the offset value − x·slope (empty
-/// otherwise).
+/// What [`mish`] needs of Mish at each input: its value (for a value alone), or its slope and
+/// the offset value − x·slope (for a value and a gradient); the other fields are empty.
 pub struct MishParts {
     pub value: Vec<f32>,
     pub slope: Vec<f32>,
     pub offset: Vec<f32>,
 }
 
-/// [`MishParts`] of `inputs`, the slopes and offsets only `with_slope`, in passes over plain
-/// slices that the compiler vectorises (AVX2 where the CPU has it, chosen at run time; the
+/// [`MishParts`] of `inputs` (their buffer reused), the slopes and offsets `with_slope`, else
+/// the values, in passes over plain slices that the compiler vectorises (AVX2 where the CPU has it, chosen at run time; the
 /// code never fuses a multiply and an add, so both paths round alike). The exponential is
 /// [`exp_approx`]; the rest follows [`mish_by_tensor_ops`]'s arithmetic step for step. A NaN
 /// input gives NaN (the clamp is written so that it does not turn NaN into 20).
-pub fn mish_parts(inputs: &[f32], with_slope: bool) -> MishParts {
+pub fn mish_parts(inputs: Vec<f32>, with_slope: bool) -> MishParts {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: AVX2 was just detected on this CPU.
@@ -135,50 +135,42 @@ pub fn mish_parts(inputs: &[f32], with_slope: bool) -> MishParts {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn mish_parts_avx2(inputs: &[f32], with_slope: bool) -> MishParts {
+unsafe fn mish_parts_avx2(inputs: Vec<f32>, with_slope: bool) -> MishParts {
     mish_parts_portable(inputs, with_slope)
 }
 
 #[inline(always)]
-fn mish_parts_portable(inputs: &[f32], with_slope: bool) -> MishParts {
-    let e: Vec<f32> = inputs
+fn mish_parts_portable(mut inputs: Vec<f32>, with_slope: bool) -> MishParts {
+    let mut e: Vec<f32> = inputs
         .iter()
         .map(|&x| exp_approx(if x > 20.0 { 20.0 } else { x }))
         .collect();
-    let value: Vec<f32> = inputs
-        .iter()
-        .zip(&e)
-        .map(|(&x, &e)| {
-            let n = e * (e + 2.0);
-            x * (n / (n + 2.0))
-        })
-        .collect();
     if !with_slope {
+        for (x, &e) in inputs.iter_mut().zip(&e) {
+            let n = e * (e + 2.0);
+            *x *= n / (n + 2.0);
+        }
         return MishParts {
-            value,
+            value: inputs,
             slope: Vec::new(),
             offset: Vec::new(),
         };
     }
-    let slope: Vec<f32> = inputs
-        .iter()
-        .zip(&e)
-        .map(|(&x, &e)| {
-            let n = e * (e + 2.0);
-            let t = n / (n + 2.0);
-            let sigmoid = e / (e + 1.0);
-            t + x * (-(t * t) + 1.0) * sigmoid
-        })
-        .collect();
-    let offset = value
-        .iter()
-        .zip(inputs.iter().zip(&slope))
-        .map(|(&v, (&x, &s))| v - x * s)
-        .collect();
+    // The slopes overwrite the exponentials and the offsets the inputs: no buffer beyond `e`.
+    for (x, e) in inputs.iter_mut().zip(e.iter_mut()) {
+        let (input, exp) = (*x, *e);
+        let n = exp * (exp + 2.0);
+        let t = n / (n + 2.0);
+        let value = input * t;
+        let sigmoid = exp / (exp + 1.0);
+        let slope = t + input * (-(t * t) + 1.0) * sigmoid;
+        *e = slope;
+        *x = value - input * slope;
+    }
     MishParts {
-        value,
-        slope,
-        offset,
+        value: Vec::new(),
+        slope: e,
+        offset: inputs,
     }
 }
 
@@ -354,12 +346,14 @@ mod tests {
                 grad_ref[i]
             );
         }
-        let nan = mish_parts(&[f32::NAN], true);
+        let nan = mish_parts(vec![f32::NAN], true);
         assert!(
-            nan.value[0].is_nan() && nan.slope[0].is_nan(),
+            nan.slope[0].is_nan() && nan.offset[0].is_nan(),
             "NaN stays NaN"
         );
-        assert!(mish_parts(&[1.0], false).slope.is_empty());
+        assert!(mish_parts(vec![f32::NAN], false).value[0].is_nan());
+        let value_only = mish_parts(vec![1.0], false);
+        assert!(value_only.slope.is_empty() && value_only.offset.is_empty());
     }
 
     /// The vectorisable exponential against libm's over the range Mish feeds it, and at its
