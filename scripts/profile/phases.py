@@ -33,7 +33,8 @@ PHASES = [
 KERNELS = [
     ("matrix multiply (gemm, its operand packing and output clearing)", ["gemm"]),
     ("memory copy and fill (memmove, memset, tiled copies)", ["memmove", "memset", "memcpy", "copy_2d", "copy_"]),
-    ("allocation (malloc, free)", ["malloc", "_int_free", "cfree", "free", "unlink_chunk", "alloc::"]),
+    # Not "alloc::" alone: `Vec`'s `from_iter` lives there, with the loop it collects inlined.
+    ("allocation (malloc, free)", ["malloc", "_int_free", "cfree", "__libc_free", "unlink_chunk", "calloc", "realloc", "__rust_alloc", "__rust_dealloc", "alloc::alloc::"]),
     ("exp, log, tanh and other libm", ["expf", "logf", "tanhf", "__exp", "__log", "libm", "powf"]),
     ("reductions and softmax", ["reduce", "softmax", "sum_dim", "max_dim", "mean_dim", "argmax"]),
     ("element-wise kernels (burn-flex unary, binary, scalar, zip; SIMD)", ["burn_flex::ops::unary", "burn_flex::ops::binary", "burn_flex::zip", "macerator", "burn_flex::ops::"]),
@@ -77,6 +78,9 @@ def kernel(stack):
         "ops::matmul::" in frame for frame in stack[1:6]
     ):
         return KERNELS[0][0]
+    # qtbench's own fused loops, whatever std function (e.g. `Vec`'s `from_iter`) they inline into.
+    if any("critic::mish_parts" in frame for frame in stack[:3]):
+        return "qtbench's fused kernels (the critics' Mish)"
     for name, markers in KERNELS:
         if any(m in leaf for m in markers):
             return name
