@@ -80,9 +80,10 @@ impl QNetwork {
 /// The value and its slope are computed outside the autodiff graph, which then records one
 /// product and one sum, x·slope + (value − x·slope), whose gradient is exactly the slope:
 /// autodiff of the formula itself recorded seven operations and their backward passes (≈ 15 % of
-/// a small training step). On the host both come from one pass over the activations
-/// ([`mish_parts`]); elsewhere from tensor ops ([`mish_by_tensor_ops`]), which make a dozen
-/// passes, each with its own buffer (22 % of a quick body cell's time, `docs/benchmarks.md`).
+/// a small training step). On the host both come from a few vectorised passes over plain
+/// slices ([`mish_parts`]); elsewhere from tensor ops ([`mish_by_tensor_ops`]), a dozen passes
+/// each with its own buffer, which were 22 % of a quick body cell's samples
+/// (`docs/benchmarks.md`).
 pub fn mish(x: Tensor<2>) -> Tensor<2> {
     if !crate::devices::is_host(&x.device()) {
         return mish_by_tensor_ops(x);
@@ -96,12 +97,9 @@ pub fn mish(x: Tensor<2>) -> Tensor<2> {
         .try_into_vec::<f32>()
         .expect("the critics compute in f32");
     let parts = mish_parts(inputs, tracked);
-    let tensor = |values: Vec<f32>| {
-        Tensor::<2>::from_data(
-            TensorData::new(values, shape.clone()),
-            &device.clone().inner(),
-        )
-    };
+    let host = device.clone().inner();
+    let tensor =
+        |values: Vec<f32>| Tensor::<2>::from_data(TensorData::new(values, shape.clone()), &host);
     if tracked {
         x * tensor(parts.slope).autodiff() + tensor(parts.offset).autodiff()
     } else if x.is_autodiff() {
@@ -120,8 +118,9 @@ pub struct MishParts {
 }
 
 /// [`MishParts`] of `inputs` (their buffer reused), the slopes and offsets `with_slope`, else
-/// the values, in passes over plain slices that the compiler vectorises (AVX2 where the CPU has it, chosen at run time; the
-/// code never fuses a multiply and an add, so both paths round alike). The exponential is
+/// the values, in passes over plain slices that the compiler vectorises (AVX2 where the CPU has
+/// it, chosen at run time; the code never fuses a multiply and an add, so both paths round
+/// alike). The exponential is
 /// [`exp_approx`]; the rest follows [`mish_by_tensor_ops`]'s arithmetic step for step. A NaN
 /// input gives NaN (the clamp is written so that it does not turn NaN into 20).
 pub fn mish_parts(inputs: Vec<f32>, with_slope: bool) -> MishParts {
@@ -176,8 +175,7 @@ fn mish_parts_portable(mut inputs: Vec<f32>, with_slope: bool) -> MishParts {
 
 /// eˣ in f32 without a libm call or a branch, so that a loop of it vectorises: Cephes' `expf`
 /// (x = k·ln 2 + r with |r| ≤ ln 2 / 2, a degree-5 polynomial in r, then 2ᵏ through the
-/// exponent bits),
-/// within 2 ulp of libm's over [−87, 88]. Inputs below −87 give e⁻⁸⁷ (not 0: Mish's terms
+/// exponent bits), within 2 ulp of libm's over [−87, 88]. Inputs below −87 give e⁻⁸⁷ (not 0: Mish's terms
 /// there are below f32's resolution either way), above 88 give 2¹²⁷·e^r; NaN gives NaN.
 #[inline(always)]
 pub fn exp_approx(x: f32) -> f32 {

@@ -4,7 +4,7 @@
 mod common;
 
 use burn::tensor::{Device, Tensor, TensorData};
-use common::{chain, flat, per_param};
+use common::{chain, fixed_batches, flat, per_param, t2};
 use qtbench_agent::cql::{conservative_gap, penalty_candidates};
 use qtbench_agent::qdt::{relabel_returns, state_values};
 use qtbench_agent::{
@@ -13,10 +13,6 @@ use qtbench_agent::{
 use qtbench_datasets::Transitions;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-
-fn t2(v: &[f32], rows: usize, cols: usize) -> Tensor<2> {
-    Tensor::from_data(TensorData::new(v.to_vec(), [rows, cols]), &Device::flex())
-}
 
 fn t1(v: &[f32]) -> Tensor<1> {
     Tensor::from_data(TensorData::new(v.to_vec(), [v.len()]), &Device::flex())
@@ -302,10 +298,7 @@ fn cql_checkpoints_round_trip_and_resume_exactly() {
     let data = chain(5, 4);
     let sampler = TransitionSampler::new(&data, false);
     let config = small(4).with_lagrange(true).with_target_action_gap(2.0);
-    let batches: Vec<TransitionBatch> = {
-        let mut rng = ChaCha8Rng::seed_from_u64(8);
-        (0..4).map(|_| sampler.sample(&mut rng, 16)).collect()
-    };
+    let batches = fixed_batches(&sampler, 4, 16);
     let mut straight = CqlTrainer::new(config.clone(), 1, 1, &device);
     let through: Vec<_> = batches.iter().map(|b| straight.train_step(b)).collect();
 

@@ -11,7 +11,8 @@ use qtbench_agent::critic::{mish, mish_by_tensor_ops};
 /// Rounds of the interleaved comparison (the VMs drift within minutes; a round's ratio is its own).
 const ROUNDS: usize = 2;
 
-/// Milliseconds per call of `f` on `x`, the mean over `calls` after two warm-up calls.
+/// Milliseconds per call of `f` on `x`, the mean over `calls` (at least 1) after two warm-up
+/// calls.
 fn ms_per_call(calls: usize, x: &Tensor<2>, f: fn(Tensor<2>) -> Tensor<2>) -> f64 {
     for _ in 0..2 {
         black_box(f(x.clone()));
@@ -20,16 +21,16 @@ fn ms_per_call(calls: usize, x: &Tensor<2>, f: fn(Tensor<2>) -> Tensor<2>) -> f6
     for _ in 0..calls {
         black_box(f(x.clone()));
     }
-    start.elapsed().as_secs_f64() * 1e3 / calls.max(1) as f64
+    start.elapsed().as_secs_f64() * 1e3 / calls as f64
 }
 
 pub(crate) fn bench_kernels(calls: usize, rows: usize, cols: usize) -> Result<()> {
-    // The allocator setting `train` runs with, so that buffers are reused as they are there.
-    qtbench_agent::keep_freed_tensor_memory();
     anyhow::ensure!(
         calls >= 1 && rows >= 1 && cols >= 1,
         "calls, rows and cols must be at least 1"
     );
+    // The allocator setting `train` runs with, so that buffers are reused as they are there.
+    qtbench_agent::keep_freed_tensor_memory();
     let values: Vec<f32> = (0..rows * cols)
         .map(|i| ((i as f32 * 0.618_034).fract() - 0.5) * 8.0)
         .collect();
