@@ -106,7 +106,19 @@ fn a_folder_without_the_harnesses_is_refused_before_anything_runs() {
 #[test]
 fn kernels_prints_both_sides_of_every_fused_kernel_twice() {
     let out = Command::new(env!("CARGO_BIN_EXE_bench"))
-        .args(["kernels", "--calls", "2", "--rows", "16", "--cols", "8"])
+        .args([
+            "kernels",
+            "--calls",
+            "2",
+            "--rows",
+            "16",
+            "--cols",
+            "8",
+            "--policy-rows",
+            "12",
+            "--policy-width",
+            "5",
+        ])
         .output()
         .unwrap();
     assert!(
@@ -115,16 +127,59 @@ fn kernels_prints_both_sides_of_every_fused_kernel_twice() {
         String::from_utf8_lossy(&out.stderr)
     );
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("kernel on [16 × 8]"), "{text}");
-    for kernel in ["value and slope", "value only"] {
+    for kernel in [
+        "value and slope (a trained critic) [16 × 8]",
+        "value only (targets, inference) [16 × 8]",
+        "forward and backward (training) [12 × 5]",
+        "forward (targets, inference) [12 × 5]",
+    ] {
         let rows: Vec<&str> = text.lines().filter(|l| l.contains(kernel)).collect();
         assert_eq!(rows.len(), 2, "{kernel}: one row per round\n{text}");
         assert!(rows.iter().all(|r| r.contains('x')), "{text}");
     }
-    let refused = Command::new(env!("CARGO_BIN_EXE_bench"))
-        .args(["kernels", "--calls", "0"])
+    for flag in ["--calls", "--policy-width"] {
+        let refused = Command::new(env!("CARGO_BIN_EXE_bench"))
+            .args(["kernels", flag, "0"])
+            .output()
+            .unwrap();
+        assert!(!refused.status.success(), "{flag} 0");
+        assert!(String::from_utf8_lossy(&refused.stderr).contains("at least 1"));
+    }
+}
+
+/// `--compare-kernels` measures burn's tensor ops and then the fused kernels in every round,
+/// and sets the anchor beside the fused row.
+#[test]
+fn compare_kernels_measures_both_kernel_sets_in_every_round() {
+    let dir = tempfile::tempdir().unwrap();
+    let scripts = harnesses(dir.path());
+    let out = Command::new(env!("CARGO_BIN_EXE_bench"))
+        .arg("--anchors")
+        .arg(fake_python(dir.path()))
+        .arg("--anchor-root")
+        .arg(dir.path())
+        .arg("--anchor-scripts")
+        .arg(&scripts)
+        .args(["train", "--configs", "b", "--threads", "1", "--steps", "1"])
+        .arg("--compare-kernels")
         .output()
         .unwrap();
-    assert!(!refused.status.success());
-    assert!(String::from_utf8_lossy(&refused.stderr).contains("at least 1"));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8_lossy(&out.stdout);
+    let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("b ")).collect();
+    assert_eq!(rows.len(), 4, "two rows per round\n{table}");
+    for (i, row) in rows.iter().enumerate() {
+        let round = format!("round {}", i / 2 + 1);
+        assert!(row.contains(&round), "{row}");
+        if i % 2 == 0 {
+            assert!(row.ends_with("burn's tensor ops"), "{row}");
+        } else {
+            assert!(row.contains("fused kernels, "), "{row}");
+            assert!(row.contains("official QT in PyTorch"), "{row}");
+        }
+    }
 }

@@ -85,7 +85,7 @@ impl QNetwork {
 /// each with its own buffer, which were 22 % of a quick body cell's samples
 /// (`docs/benchmarks.md`).
 pub fn mish(x: Tensor<2>) -> Tensor<2> {
-    if !crate::devices::is_host(&x.device()) {
+    if !crate::devices::is_host(&x.device()) || !crate::fused::fused_kernels() {
         return mish_by_tensor_ops(x);
     }
     let device = x.device();

@@ -5,12 +5,13 @@ use std::ops::Range;
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::nn::{Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::nn::{Embedding, EmbeddingConfig, Linear, LinearConfig};
 use burn::tensor::{Bool, Device, Int, Tensor};
 
 use crate::attention::attention_bias;
 use crate::dropout::{maybe_dropout, DropoutRng};
 use crate::gpt_block::{GptBlock, GptBlockConfig};
+use crate::layer_norm::{LayerNorm, LayerNormConfig};
 
 /// Shape of the policy network. Defaults are the paper's (QT code) for D4RL.
 #[derive(Config, Debug, PartialEq)]

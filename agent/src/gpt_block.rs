@@ -3,12 +3,13 @@
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::nn::{LayerNorm, LayerNormConfig, Linear};
+use burn::nn::Linear;
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 use crate::attention::{gpt2_linear, CausalSelfAttention, CausalSelfAttentionConfig};
 use crate::dropout::{maybe_dropout, DropoutRng};
+use crate::layer_norm::{LayerNorm, LayerNormConfig};
 
 #[derive(Config, Debug, PartialEq)]
 pub struct GptBlockConfig {

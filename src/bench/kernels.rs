@@ -7,57 +7,130 @@ use std::time::Instant;
 use anyhow::Result;
 use burn::tensor::{Device, Tensor, TensorData};
 use qtbench_agent::critic::{mish, mish_by_tensor_ops};
+use qtbench_agent::layer_norm::{layer_norm_by_tensor_ops, LayerNorm, LayerNormConfig};
 
 /// Rounds of the interleaved comparison (the VMs drift within minutes; a round's ratio is its own).
 const ROUNDS: usize = 2;
 
 /// Milliseconds per call of `f` on `x`, the mean over `calls` (at least 1) after two warm-up
-/// calls.
-fn ms_per_call(calls: usize, x: &Tensor<2>, f: fn(Tensor<2>) -> Tensor<2>) -> f64 {
+/// calls. With `tracked`, each call gets `x` as a fresh autodiff leaf that requires a
+/// gradient: a leaf that outlived the calls would gather every call's graph, and each
+/// `backward` would then sweep all of them.
+fn ms_per_call(
+    calls: usize,
+    x: &Tensor<2>,
+    tracked: bool,
+    f: impl Fn(Tensor<2>) -> Tensor<2>,
+) -> f64 {
+    let input = || {
+        if tracked {
+            x.clone().autodiff().require_grad()
+        } else {
+            x.clone()
+        }
+    };
     for _ in 0..2 {
-        black_box(f(x.clone()));
+        black_box(f(input()));
     }
     let start = Instant::now();
     for _ in 0..calls {
-        black_box(f(x.clone()));
+        black_box(f(input()));
     }
     start.elapsed().as_secs_f64() * 1e3 / calls as f64
 }
 
-pub(crate) fn bench_kernels(calls: usize, rows: usize, cols: usize) -> Result<()> {
-    anyhow::ensure!(
-        calls >= 1 && rows >= 1 && cols >= 1,
-        "calls, rows and cols must be at least 1"
-    );
-    // The allocator setting `train` runs with, so that buffers are reused as they are there.
-    qtbench_agent::keep_freed_tensor_memory();
+/// The activations' sizes: the critics' `[rows × cols]` (Mish) and the policy's
+/// `[policy_rows × policy_width]` (layer norm).
+pub(crate) struct KernelShapes {
+    pub rows: usize,
+    pub cols: usize,
+    pub policy_rows: usize,
+    pub policy_width: usize,
+}
+
+/// Deterministic activations in [−4, 4).
+fn activations(rows: usize, cols: usize) -> TensorData {
     let values: Vec<f32> = (0..rows * cols)
         .map(|i| ((i as f32 * 0.618_034).fract() - 0.5) * 8.0)
         .collect();
-    let data = || TensorData::new(values.clone(), [rows, cols]);
-    let tracked = Tensor::<2>::from_data(data(), &Device::flex().autodiff()).require_grad();
-    let plain = Tensor::<2>::from_data(data(), &Device::flex());
+    TensorData::new(values, [rows, cols])
+}
+
+/// Layer norm's value and, for a tracked input, its gradients (of the sum of its outputs) by
+/// the fused op or by burn's; a tracked input gets a fresh layer norm (see [`ms_per_call`]).
+fn layer_norm_pass(norm: &LayerNorm, x: Tensor<2>, fused: bool) -> Tensor<2> {
+    let fresh;
+    let norm = if x.is_tracked() {
+        fresh = LayerNormConfig::new(norm.gamma.dims()[0]).init(&x.device());
+        &fresh
+    } else {
+        norm
+    };
+    let y = if fused {
+        norm.forward(x.clone())
+    } else {
+        layer_norm_by_tensor_ops(x.clone(), norm.gamma.val(), norm.beta.val(), 1e-5)
+    };
+    if x.is_tracked() {
+        let grads = y.clone().sum().backward();
+        black_box(x.grad(&grads));
+    }
+    y
+}
+
+pub(crate) fn bench_kernels(calls: usize, shapes: &KernelShapes) -> Result<()> {
+    let KernelShapes {
+        rows,
+        cols,
+        policy_rows,
+        policy_width,
+    } = *shapes;
+    anyhow::ensure!(
+        calls >= 1 && rows >= 1 && cols >= 1 && policy_rows >= 1 && policy_width >= 1,
+        "calls, rows, cols, policy rows and policy width must be at least 1"
+    );
+    // The allocator setting `train` runs with, so that buffers are reused as they are there.
+    qtbench_agent::keep_freed_tensor_memory();
+    let critic_input = Tensor::<2>::from_data(activations(rows, cols), &Device::flex());
+    let policy_input =
+        Tensor::<2>::from_data(activations(policy_rows, policy_width), &Device::flex());
+    let norm = LayerNormConfig::new(policy_width).init(&Device::flex());
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into());
     println!(
         "{:<58} {:>9} {:>9} {:>7}",
-        format!("kernel on [{rows} × {cols}], RAYON_NUM_THREADS {threads}"),
+        format!("kernel, RAYON_NUM_THREADS {threads}"),
         "fused ms",
         "ops ms",
         "ratio"
     );
+    let critic = format!("[{rows} × {cols}]");
+    let policy = format!("[{policy_rows} × {policy_width}]");
     for round in 1..=ROUNDS {
-        for (label, x) in [
-            ("critic Mish, value and slope (a trained critic)", &tracked),
-            ("critic Mish, value only (targets, inference)", &plain),
+        for (label, tracked) in [
+            ("critic Mish, value and slope (a trained critic)", true),
+            ("critic Mish, value only (targets, inference)", false),
         ] {
-            let fused = ms_per_call(calls, x, mish);
-            let ops = ms_per_call(calls, x, mish_by_tensor_ops);
-            println!(
-                "{:<58} {fused:>9.3} {ops:>9.3} {:>6.2}x   round {round}",
-                label,
-                ops / fused
-            );
+            let fused = ms_per_call(calls, &critic_input, tracked, mish);
+            let ops = ms_per_call(calls, &critic_input, tracked, mish_by_tensor_ops);
+            report(&format!("{label} {critic}"), fused, ops, round);
+        }
+        for (label, tracked) in [
+            ("layer norm, forward and backward (training)", true),
+            ("layer norm, forward (targets, inference)", false),
+        ] {
+            let norm = &norm;
+            let pass = |fused| move |x| layer_norm_pass(norm, x, fused);
+            let fused = ms_per_call(calls, &policy_input, tracked, pass(true));
+            let ops = ms_per_call(calls, &policy_input, tracked, pass(false));
+            report(&format!("{label} {policy}"), fused, ops, round);
         }
     }
     Ok(())
+}
+
+fn report(label: &str, fused: f64, ops: f64, round: usize) {
+    println!(
+        "{label:<58} {fused:>9.3} {ops:>9.3} {:>6.2}x   round {round}",
+        ops / fused
+    );
 }

@@ -436,95 +436,156 @@ pub(crate) fn train_one(name: &str, steps: usize, device: &burn::tensor::Device)
     Ok(())
 }
 
+/// What `bench train` measures against: glibc's allocator defaults, kernels called from outside
+/// rayon's pool, burn's tensor ops in place of the fused kernels (the last one beside the
+/// fused kernels, in every round).
+pub(crate) struct Baselines {
+    pub malloc_defaults: bool,
+    pub outside_pool: bool,
+    pub compare_kernels: bool,
+}
+
+/// One `train-one` child process's figures: ms per step, the model's and the executed FLOPs
+/// per step, burn's GEMM rate.
+fn measure_step(
+    name: &str,
+    threads: usize,
+    steps: usize,
+    device: DeviceChoice,
+    baselines: &Baselines,
+    reference_kernels: bool,
+) -> Result<(f64, f64, f64, f64)> {
+    let exe = std::env::current_exe()?;
+    let steps = steps.to_string();
+    let device_name = device.to_string();
+    let mut args = vec!["train-one", "--config", name, "--steps", &steps];
+    args.extend(["--device", &device_name]);
+    if baselines.malloc_defaults {
+        args.push("--malloc-defaults");
+    }
+    if baselines.outside_pool {
+        args.push("--outside-pool");
+    }
+    if reference_kernels {
+        args.push("--reference-kernels");
+    }
+    let out = std::process::Command::new(&exe)
+        .args(args)
+        .env("RAYON_NUM_THREADS", threads.to_string())
+        .output()?;
+    if !out.status.success() {
+        anyhow::bail!("{}", String::from_utf8_lossy(&out.stderr));
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let figures: Vec<f64> = text
+        .split_whitespace()
+        .map(|v| v.parse::<f64>())
+        .collect::<Result<_, _>>()?;
+    anyhow::ensure!(figures.len() == 4, "train-one printed {text:?}");
+    Ok((figures[0], figures[1], figures[2], figures[3]))
+}
+
 pub(crate) fn bench_train(
     steps: usize,
     threads: &[usize],
     configs: &[String],
-    malloc_defaults: bool,
-    outside_pool: bool,
+    baselines: &Baselines,
     device: DeviceChoice,
     anchors: Option<&Anchors>,
 ) -> Result<()> {
-    let exe = std::env::current_exe()?;
-    let rounds = if anchors.is_some() { ANCHOR_ROUNDS } else { 1 };
+    let rounds = if anchors.is_some() || baselines.compare_kernels {
+        ANCHOR_ROUNDS
+    } else {
+        1
+    };
     println!("GFLOP/step: the model's count (every token through every block, as the official code computes it) / what this implementation executes; GFLOP/s: executed FLOPs per second");
     println!("GEMM peak: burn's [7936, 256] x [256, 256] matmul on the same threads, best of 5");
     println!(
-        "{:<8} {:>7} {:>10} {:>9} {:>15} {:>9} {:>10}   same-run anchor",
+        "{:<8} {:>7} {:>10} {:>9} {:>15} {:>9} {:>10}   same-run comparison",
         "config", "threads", "ms/step", "steps/s", "GFLOP/step", "GFLOP/s", "% of GEMM"
     );
+    // With --compare-kernels, burn's ops run first and the fused kernels right after them.
+    let variants: &[bool] = if baselines.compare_kernels {
+        &[true, false]
+    } else {
+        &[false]
+    };
     for name in configs {
         for &n in threads {
             for round in 1..=rounds {
-                let mut args = vec!["train-one", "--config", name];
-                let steps = steps.to_string();
-                args.extend(["--steps", &steps]);
-                let device_name = device.to_string();
-                args.extend(["--device", &device_name]);
-                if malloc_defaults {
-                    args.push("--malloc-defaults");
-                }
-                if outside_pool {
-                    args.push("--outside-pool");
-                }
-                let out = std::process::Command::new(&exe)
-                    .args(args)
-                    .env("RAYON_NUM_THREADS", n.to_string())
-                    .output()?;
-                if !out.status.success() {
-                    anyhow::bail!("{}", String::from_utf8_lossy(&out.stderr));
-                }
-                let text = String::from_utf8_lossy(&out.stdout);
-                let mut it = text.split_whitespace().map(|v| v.parse::<f64>());
-                let (ms, model, executed, peak) = (
-                    it.next().unwrap()?,
-                    it.next().unwrap()?,
-                    it.next().unwrap()?,
-                    it.next().unwrap()?,
-                );
-                // The reference step right after ours, on the same threads.
-                let anchor = match anchors {
-                    Some(anchors) => {
-                        let (theirs, their_gemm) = anchors.train_step(name, n)?;
-                        let what = match name.as_str() {
-                            "cql" => "CORL CQL",
-                            "td3bc" => "CORL TD3+BC",
-                            "iql" => "CORL IQL",
-                            _ => "official QT",
-                        };
-                        // PyTorch's GEMM beside burn's: the step's floor is its FLOPs at the
-                        // GEMM rate, so this bounds the ratio any element-wise work can reach.
-                        let kernels = their_gemm
-                            .map(|g| {
-                                format!(
-                                    "; GEMM {peak:.0} vs PyTorch's {g:.0} GFLOP/s; at burn's GEMM rate with no other work the step would be {:.2}x",
-                                    theirs / (executed / 1e9 / peak * 1e3)
-                                )
-                            })
-                            .unwrap_or_default();
-                        format!(
-                            "round {round}: {:.2}x {what} in PyTorch on {} ({theirs:.1} ms/step, same run{kernels})",
-                            theirs / ms,
-                            anchors.train_device()?
-                        )
+                let mut reference_ms = None;
+                for &reference in variants {
+                    let (ms, model, executed, peak) =
+                        measure_step(name, n, steps, device, baselines, reference)?;
+                    let mut comparison = match (reference, reference_ms) {
+                        (true, _) => format!("round {round}: burn's tensor ops"),
+                        (false, Some(theirs)) => format!(
+                            "round {round}: fused kernels, {:.2}x burn's tensor ops",
+                            theirs / ms
+                        ),
+                        (false, None) => String::new(),
+                    };
+                    if reference {
+                        reference_ms = Some(ms);
                     }
-                    None => String::new(),
-                };
-                let rate = executed / 1e9 / (ms / 1e3);
-                println!(
-                    "{:<8} {:>7} {:>10.1} {:>9.2} {:>15} {:>9.1} {:>9.0}%   {anchor}",
-                    name,
-                    n,
-                    ms,
-                    1e3 / ms,
-                    format!("{:.2} / {:.2}", model / 1e9, executed / 1e9),
-                    rate,
-                    100.0 * rate / peak
-                );
+                    // The reference step right after ours (the fused one), on the same threads.
+                    if let (Some(anchors), false) = (anchors, reference) {
+                        let anchor = anchor_comparison(anchors, name, n, ms, executed, peak)?;
+                        comparison = if comparison.is_empty() {
+                            format!("round {round}: {anchor}")
+                        } else {
+                            format!("{comparison}; {anchor}")
+                        };
+                    }
+                    let rate = executed / 1e9 / (ms / 1e3);
+                    println!(
+                        "{:<8} {:>7} {:>10.1} {:>9.2} {:>15} {:>9.1} {:>9.0}%   {comparison}",
+                        name,
+                        n,
+                        ms,
+                        1e3 / ms,
+                        format!("{:.2} / {:.2}", model / 1e9, executed / 1e9),
+                        rate,
+                        100.0 * rate / peak
+                    );
+                }
             }
         }
     }
     Ok(())
+}
+
+/// The reference implementation's step on the same threads, run now, beside ours (`ms`).
+fn anchor_comparison(
+    anchors: &Anchors,
+    name: &str,
+    threads: usize,
+    ms: f64,
+    executed: f64,
+    peak: f64,
+) -> Result<String> {
+    let (theirs, their_gemm) = anchors.train_step(name, threads)?;
+    let what = match name {
+        "cql" => "CORL CQL",
+        "td3bc" => "CORL TD3+BC",
+        "iql" => "CORL IQL",
+        _ => "official QT",
+    };
+    // PyTorch's GEMM beside burn's: the step's floor is its FLOPs at the GEMM rate, so this
+    // bounds the ratio any element-wise work can reach.
+    let kernels = their_gemm
+        .map(|g| {
+            format!(
+                "; GEMM {peak:.0} vs PyTorch's {g:.0} GFLOP/s; at burn's GEMM rate with no other work the step would be {:.2}x",
+                theirs / (executed / 1e9 / peak * 1e3)
+            )
+        })
+        .unwrap_or_default();
+    Ok(format!(
+        "{:.2}x {what} in PyTorch on {} ({theirs:.1} ms/step, same run{kernels})",
+        theirs / ms,
+        anchors.train_device()?
+    ))
 }
 
 pub(crate) fn bench_eval(episodes: usize, device: &burn::tensor::Device) -> Result<()> {

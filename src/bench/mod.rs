@@ -13,8 +13,8 @@ use clap::{Parser, Subcommand};
 use qtbench_agent::DeviceChoice;
 
 use anchors::Anchors;
-use kernels::bench_kernels;
-use measure::{bench_envs, bench_eval, bench_train, train_one};
+use kernels::{bench_kernels, KernelShapes};
+use measure::{bench_envs, bench_eval, bench_train, train_one, Baselines};
 
 /// Measure qtbench's throughput on this machine.
 ///
@@ -89,6 +89,10 @@ pub enum What {
         /// `on_tensor_threads`, which `train` applies).
         #[arg(long)]
         outside_pool: bool,
+        /// Measure each step twice in every round, with burn's tensor ops in place of the fused
+        /// host kernels (Mish, layer norm) and then with them, and print their ratio.
+        #[arg(long)]
+        compare_kernels: bool,
     },
     /// Cost of one evaluation (all episodes × all candidate RTGs stepped together, one batched
     /// policy and critic pass per env step) beside the same episodes evaluated one at a time,
@@ -100,7 +104,8 @@ pub enum What {
     },
     /// Milliseconds per call of each fused host kernel beside the burn ops it replaces, on the
     /// same activations in this process, alternating, two rounds (the critics' Mish: its value
-    /// and slope for a trained critic, its value alone for targets and inference).
+    /// and slope for a trained critic, its value alone for targets and inference; the policy's
+    /// layer norm with and without its backward pass).
     Kernels {
         /// Timed calls per measurement (after two warm-up calls).
         #[arg(long, default_value_t = 200)]
@@ -111,6 +116,12 @@ pub enum What {
         /// Columns of the activations (the quick bodies' critic width).
         #[arg(long, default_value_t = 256)]
         cols: usize,
+        /// Rows of the policy's activations (the small preset's: batch 64 × K 10 × 3 tokens).
+        #[arg(long, default_value_t = 1920)]
+        policy_rows: usize,
+        /// Width of the policy (the small preset's d).
+        #[arg(long, default_value_t = 64)]
+        policy_width: usize,
     },
     /// One measurement of `train` in this process (used by `train`).
     #[command(hide = true)]
@@ -123,6 +134,8 @@ pub enum What {
         malloc_defaults: bool,
         #[arg(long)]
         outside_pool: bool,
+        #[arg(long)]
+        reference_kernels: bool,
     },
 }
 
@@ -153,20 +166,37 @@ pub fn run(args: Args) -> Result<()> {
             configs,
             malloc_defaults,
             outside_pool,
+            compare_kernels,
         } => {
             open(args.device)?;
+            let baselines = Baselines {
+                malloc_defaults,
+                outside_pool,
+                compare_kernels,
+            };
             bench_train(
                 steps,
                 &threads,
                 &configs,
-                malloc_defaults,
-                outside_pool,
+                &baselines,
                 args.device,
                 anchors.as_ref(),
             )
         }
-        What::Kernels { calls, rows, cols } => {
-            qtbench_agent::on_tensor_threads(|| bench_kernels(calls, rows, cols))
+        What::Kernels {
+            calls,
+            rows,
+            cols,
+            policy_rows,
+            policy_width,
+        } => {
+            let shapes = KernelShapes {
+                rows,
+                cols,
+                policy_rows,
+                policy_width,
+            };
+            qtbench_agent::on_tensor_threads(|| bench_kernels(calls, &shapes))
         }
         What::Eval { episodes } => {
             let device = open(args.device)?;
@@ -177,7 +207,9 @@ pub fn run(args: Args) -> Result<()> {
             steps,
             malloc_defaults,
             outside_pool,
+            reference_kernels,
         } => {
+            qtbench_agent::fused::set_fused_kernels(!reference_kernels);
             if !malloc_defaults {
                 qtbench_agent::keep_freed_tensor_memory();
             }

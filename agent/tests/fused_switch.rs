@@ -1,0 +1,39 @@
+//! The process-wide switch between the fused host kernels and burn's tensor ops (alone in its
+//! own test binary: flipping it would change what other tests in the same process compute).
+
+use burn::tensor::{Device, Distribution, Tensor};
+use qtbench_agent::critic::{mish, mish_by_tensor_ops};
+use qtbench_agent::fused::{fused_kernels, set_fused_kernels};
+use qtbench_agent::layer_norm::{layer_norm_by_tensor_ops, LayerNormConfig};
+
+fn bits<const D: usize>(t: Tensor<D>) -> Vec<u32> {
+    t.into_data()
+        .try_to_vec::<f32>()
+        .unwrap()
+        .iter()
+        .map(|v| v.to_bits())
+        .collect()
+}
+
+#[test]
+fn switched_off_the_kernels_give_burns_ops_bit_for_bit() {
+    let device = Device::flex();
+    device.seed(1);
+    let x = Tensor::<2>::random([50, 40], Distribution::Normal(0.0, 3.0), &device);
+    let norm = LayerNormConfig::new(40).init(&device);
+    let reference_mish = bits(mish_by_tensor_ops(x.clone()));
+    let reference_norm = bits(layer_norm_by_tensor_ops(
+        x.clone(),
+        norm.gamma.val(),
+        norm.beta.val(),
+        1e-5,
+    ));
+    assert!(fused_kernels(), "on by default");
+    // The fused Mish rounds its exponential differently: on, it is not burn's bit for bit.
+    assert_ne!(bits(mish(x.clone())), reference_mish);
+    set_fused_kernels(false);
+    assert_eq!(bits(mish(x.clone())), reference_mish);
+    assert_eq!(bits(norm.forward(x.clone())), reference_norm);
+    set_fused_kernels(true);
+    assert_ne!(bits(mish(x)), reference_mish);
+}
