@@ -130,8 +130,10 @@ fn kernels_prints_both_sides_of_every_fused_kernel_twice() {
     for kernel in [
         "value and slope (a trained critic) [16 × 8]",
         "value only (targets, inference) [16 × 8]",
-        "forward and backward (training) [12 × 5]",
-        "forward (targets, inference) [12 × 5]",
+        "layer norm, forward and backward (training) [12 × 5]",
+        "layer norm, forward (targets, inference) [12 × 5]",
+        "linear + bias, forward and backward (training) [12 × 5 → 20]",
+        "linear + bias, forward (targets, inference) [12 × 5 → 20]",
     ] {
         let rows: Vec<&str> = text.lines().filter(|l| l.contains(kernel)).collect();
         assert_eq!(rows.len(), 2, "{kernel}: one row per round\n{text}");

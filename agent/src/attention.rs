@@ -10,6 +10,7 @@ use burn::tensor::activation::softmax;
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 
 use crate::dropout::{maybe_dropout, DropoutRng};
+use crate::linear::linear;
 
 /// Added to the score of a masked (future or padded) key: exp(−10⁴) is 0 in f32, and a row
 /// with every key masked (a padded query) stays finite.
@@ -114,8 +115,8 @@ impl CausalSelfAttention {
         let [b, n, h] = x.dims();
         let m = queries.dims()[1];
         let (heads, dh) = (self.heads, h / self.heads);
-        let heads_first = |linear: &Linear, x: Tensor<3>, n: usize| {
-            linear.forward(x).reshape([b, n, heads, dh]).swap_dims(1, 2)
+        let heads_first = |layer: &Linear, x: Tensor<3>, n: usize| {
+            linear(layer, x).reshape([b, n, heads, dh]).swap_dims(1, 2)
         };
         let q = heads_first(&self.query, queries, m);
         let k = heads_first(&self.key, x.clone(), n);
@@ -127,7 +128,7 @@ impl CausalSelfAttention {
         let weights = softmax(scores, 3);
         let weights = maybe_dropout(weights, rng, prob);
         let context = weights.matmul(v).swap_dims(1, 2).reshape([b, m, h]);
-        self.output.forward(context)
+        linear(&self.output, context)
     }
 }
 

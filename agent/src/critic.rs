@@ -1,6 +1,7 @@
 //! Twin Q(s, a) critics: MLPs on (normalised state, action), Mish as in the QT code or ReLU
 //! with orthogonal initialisation as in CORL's CQL.
 
+use crate::linear::linear;
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Initializer, Linear, LinearConfig};
@@ -60,7 +61,7 @@ impl QNetwork {
         let mut x = Tensor::cat(vec![states, actions], 1);
         let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {
-            x = layer.forward(x);
+            x = linear(layer, x);
             if i < last {
                 x = if self.relu {
                     burn::tensor::activation::relu(x)

@@ -12,6 +12,7 @@ use crate::attention::attention_bias;
 use crate::dropout::{maybe_dropout, DropoutRng};
 use crate::gpt_block::{GptBlock, GptBlockConfig};
 use crate::layer_norm::{LayerNorm, LayerNormConfig};
+use crate::linear::linear;
 
 /// Shape of the policy network. Defaults are the paper's (QT code) for D4RL.
 #[derive(Config, Debug, PartialEq)]
@@ -172,10 +173,10 @@ impl Ctp {
         let [b, k, _] = states.dims();
         let (h, n) = (self.hidden, self.tokens_per_step);
         let time = self.embed_timestep.forward(timesteps);
-        let state = self.embed_state.forward(states) + time.clone();
-        let action = self.embed_action.forward(actions) + time.clone();
+        let state = linear(&self.embed_state, states) + time.clone();
+        let action = linear(&self.embed_action, actions) + time.clone();
         let tokens = if n == 3 {
-            let ret = self.embed_return.forward(returns_to_go) + time;
+            let ret = linear(&self.embed_return, returns_to_go) + time;
             vec![ret, state, action]
         } else {
             vec![state, action]
@@ -213,8 +214,8 @@ impl Ctp {
         let x = self.final_norm.forward(x).reshape([b, steps, read, h]);
         let token = |i: usize| x.clone().narrow(2, i, 1).reshape([b, steps, h]);
         CtpOutput {
-            actions: self.action_head.forward(token(0)).tanh(),
-            next_states: self.state_head.as_ref().map(|head| head.forward(token(1))),
+            actions: linear(&self.action_head, token(0)).tanh(),
+            next_states: self.state_head.as_ref().map(|head| linear(head, token(1))),
         }
     }
 }

@@ -10,6 +10,7 @@ use burn::tensor::{Device, Tensor};
 use crate::attention::{gpt2_linear, CausalSelfAttention, CausalSelfAttentionConfig};
 use crate::dropout::{maybe_dropout, DropoutRng};
 use crate::layer_norm::{LayerNorm, LayerNormConfig};
+use crate::linear::linear;
 
 #[derive(Config, Debug, PartialEq)]
 pub struct GptBlockConfig {
@@ -87,9 +88,9 @@ impl GptBlock {
             self.attn
                 .forward_queries(select(normed.clone()), normed, bias, rng.as_deref_mut(), p);
         let x = select(x) + maybe_dropout(attended, rng.as_deref_mut(), p);
-        let hidden = self.mlp_in.forward(self.mlp_norm.forward(x.clone()));
+        let hidden = linear(&self.mlp_in, self.mlp_norm.forward(x.clone()));
         let hidden = relu(hidden);
-        let x2 = self.mlp_out.forward(hidden);
+        let x2 = linear(&self.mlp_out, hidden);
         x + maybe_dropout(x2, rng, p)
     }
 }

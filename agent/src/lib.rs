@@ -25,6 +25,7 @@ pub mod grad_clip;
 pub mod grad_sum;
 pub mod iql;
 pub mod layer_norm;
+pub mod linear;
 pub mod mlp;
 pub mod presets;
 pub mod qdt;

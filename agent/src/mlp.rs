@@ -1,6 +1,7 @@
 //! A ReLU multi-layer perceptron with PyTorch's default initialisation: the trunk of CORL's
 //! TD3+BC and IQL actors and of IQL's value network.
 
+use crate::linear::linear;
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
@@ -41,7 +42,7 @@ impl Mlp {
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let last = self.layers.len() - 1;
         self.layers.iter().enumerate().fold(x, |x, (i, layer)| {
-            let x = layer.forward(x);
+            let x = linear(layer, x);
             if i < last {
                 relu(x)
             } else {

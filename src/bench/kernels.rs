@@ -5,9 +5,11 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use anyhow::Result;
+use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor, TensorData};
 use qtbench_agent::critic::{mish, mish_by_tensor_ops};
 use qtbench_agent::layer_norm::{layer_norm_by_tensor_ops, LayerNorm, LayerNormConfig};
+use qtbench_agent::linear::linear;
 
 /// Rounds of the interleaved comparison (the VMs drift within minutes; a round's ratio is its own).
 const ROUNDS: usize = 2;
@@ -78,6 +80,29 @@ fn layer_norm_pass(norm: &LayerNorm, x: Tensor<2>, fused: bool) -> Tensor<2> {
     y
 }
 
+/// The policy MLP's first layer (width → 4·width, biased) by the fused op or by burn's, with
+/// its gradients for a tracked input (a fresh layer each time, see [`ms_per_call`]).
+fn linear_pass(layer: &Linear, x: Tensor<2>, fused: bool) -> Tensor<2> {
+    let fresh;
+    let layer = if x.is_tracked() {
+        let [d_in, d_out] = layer.weight.dims();
+        fresh = LinearConfig::new(d_in, d_out).init(&x.device());
+        &fresh
+    } else {
+        layer
+    };
+    let y = if fused {
+        linear(layer, x.clone())
+    } else {
+        layer.forward(x.clone())
+    };
+    if x.is_tracked() {
+        let grads = y.clone().sum().backward();
+        black_box(x.grad(&grads));
+    }
+    y
+}
+
 pub(crate) fn bench_kernels(calls: usize, shapes: &KernelShapes) -> Result<()> {
     let KernelShapes {
         rows,
@@ -95,9 +120,10 @@ pub(crate) fn bench_kernels(calls: usize, shapes: &KernelShapes) -> Result<()> {
     let policy_input =
         Tensor::<2>::from_data(activations(policy_rows, policy_width), &Device::flex());
     let norm = LayerNormConfig::new(policy_width).init(&Device::flex());
+    let mlp_in = LinearConfig::new(policy_width, 4 * policy_width).init(&Device::flex());
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into());
     println!(
-        "{:<58} {:>9} {:>9} {:>7}",
+        "{:<66} {:>9} {:>9} {:>7}",
         format!("kernel, RAYON_NUM_THREADS {threads}"),
         "fused ms",
         "ops ms",
@@ -124,13 +150,24 @@ pub(crate) fn bench_kernels(calls: usize, shapes: &KernelShapes) -> Result<()> {
             let ops = ms_per_call(calls, &policy_input, tracked, pass(false));
             report(&format!("{label} {policy}"), fused, ops, round);
         }
+        for (label, tracked) in [
+            ("linear + bias, forward and backward (training)", true),
+            ("linear + bias, forward (targets, inference)", false),
+        ] {
+            let layer = &mlp_in;
+            let pass = |fused| move |x| linear_pass(layer, x, fused);
+            let fused = ms_per_call(calls, &policy_input, tracked, pass(true));
+            let ops = ms_per_call(calls, &policy_input, tracked, pass(false));
+            let shape = format!("[{policy_rows} × {policy_width} → {}]", 4 * policy_width);
+            report(&format!("{label} {shape}"), fused, ops, round);
+        }
     }
     Ok(())
 }
 
 fn report(label: &str, fused: f64, ops: f64, round: usize) {
     println!(
-        "{label:<58} {fused:>9.3} {ops:>9.3} {:>6.2}x   round {round}",
+        "{label:<66} {fused:>9.3} {ops:>9.3} {:>6.2}x   round {round}",
         ops / fused
     );
 }

@@ -105,7 +105,7 @@ pub enum What {
     /// Milliseconds per call of each fused host kernel beside the burn ops it replaces, on the
     /// same activations in this process, alternating, two rounds (the critics' Mish: its value
     /// and slope for a trained critic, its value alone for targets and inference; the policy's
-    /// layer norm with and without its backward pass).
+    /// layer norm and its MLP's first linear layer, with and without their backward passes).
     Kernels {
         /// Timed calls per measurement (after two warm-up calls).
         #[arg(long, default_value_t = 200)]
