@@ -6,10 +6,10 @@
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Initializer, Linear, LinearConfig};
-use burn::tensor::activation::softmax;
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 
-use crate::dropout::{maybe_dropout, DropoutRng};
+use crate::attention_softmax::attention_weights;
+use crate::dropout::DropoutRng;
 use crate::linear::linear;
 
 /// Added to the score of a masked (future or padded) key: exp(−10⁴) is 0 in f32, and a row
@@ -121,12 +121,8 @@ impl CausalSelfAttention {
         let q = heads_first(&self.query, queries, m);
         let k = heads_first(&self.key, x.clone(), n);
         let v = heads_first(&self.value, x, n);
-        let scores = q
-            .matmul(k.swap_dims(2, 3))
-            .mul_scalar(1.0 / (dh as f32).sqrt())
-            + bias;
-        let weights = softmax(scores, 3);
-        let weights = maybe_dropout(weights, rng, prob);
+        let scale = 1.0 / (dh as f32).sqrt();
+        let weights = attention_weights(q.matmul(k.swap_dims(2, 3)), scale, bias, rng, prob);
         let context = weights.matmul(v).swap_dims(1, 2).reshape([b, m, h]);
         linear(&self.output, context)
     }

@@ -18,8 +18,10 @@ use burn::backend::{backend_extension, tensor::FloatTensor, Autodiff, Backend, D
 use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::Initializer;
-use burn::tensor::{DType, Device, Shape, Tensor, TensorData};
+use burn::tensor::{DType, Device, Shape, Tensor};
 use rayon::prelude::*;
+
+use crate::host_tensor::{f32_values, flex_tensor, with_avx2};
 
 /// A layer norm's width and ε (PyTorch's and burn's default 1e-5).
 #[derive(Config, Debug, PartialEq)]
@@ -193,25 +195,10 @@ struct ForwardPass {
     inverse_std: Vec<f32>,
 }
 
-fn contiguous_f32(tensor: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
-    match tensor.as_slice::<f32>() {
-        Some(values) => std::borrow::Cow::Borrowed(values),
-        None => std::borrow::Cow::Owned(tensor.to_contiguous().as_slice::<f32>().unwrap().to_vec()),
-    }
-}
-
-fn flex_tensor(values: Vec<f32>, shape: Shape) -> FlexTensor {
-    FlexTensor::from_data(TensorData::new(values, shape))
-}
-
 fn forward(x: &FlexTensor, gamma: &FlexTensor, beta: &FlexTensor, epsilon: f32) -> ForwardPass {
     let shape = x.layout().shape().clone();
     let d = shape[shape.num_dims() - 1];
-    let (input, gamma, beta) = (
-        contiguous_f32(x),
-        contiguous_f32(gamma),
-        contiguous_f32(beta),
-    );
+    let (input, gamma, beta) = (f32_values(x), f32_values(gamma), f32_values(beta));
     assert_eq!(
         gamma.len(),
         d,
@@ -249,22 +236,6 @@ fn forward(x: &FlexTensor, gamma: &FlexTensor, beta: &FlexTensor, epsilon: f32) 
         normalized: flex_tensor(normalized, shape),
         inverse_std,
     }
-}
-
-/// Runs `work` compiled for AVX2 where the CPU has it. The kernels never fuse a multiply and an
-/// add and keep [`LANES`] partial sums either way, so both paths round alike.
-#[inline(always)]
-fn with_avx2<R>(work: impl FnOnce() -> R) -> R {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        #[target_feature(enable = "avx2")]
-        unsafe fn avx2<R>(work: impl FnOnce() -> R) -> R {
-            work()
-        }
-        // SAFETY: AVX2 was just detected on this CPU.
-        return unsafe { avx2(work) };
-    }
-    work()
 }
 
 /// A block of rows' parameters: the width, γ, β and ε.
@@ -327,9 +298,9 @@ fn backward(
 ) -> BackwardPass {
     let shape = normalized.layout().shape().clone();
     let (dy, xhat, gamma) = (
-        contiguous_f32(output_grad),
-        contiguous_f32(normalized),
-        contiguous_f32(gamma),
+        f32_values(output_grad),
+        f32_values(normalized),
+        f32_values(gamma),
     );
     let d = gamma.len();
     assert_eq!(
@@ -450,21 +421,8 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::Distribution;
-
-    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec::<f32>().unwrap()
-    }
-
-    fn assert_close(what: &str, fused: &[f32], reference: &[f32], tolerance: f32) {
-        assert_eq!(fused.len(), reference.len(), "{what}: lengths");
-        for (i, (a, b)) in fused.iter().zip(reference).enumerate() {
-            assert!(
-                (a - b).abs() <= tolerance * (1.0 + b.abs()),
-                "{what}[{i}]: fused {a}, burn {b}"
-            );
-        }
-    }
+    use crate::host_tensor::testing::{assert_close, on_threads, values};
+    use burn::tensor::{Distribution, TensorData};
 
     /// A layer norm with γ and β away from 1 and 0, so that their gradients and the γ in dx
     /// are exercised.
@@ -552,11 +510,9 @@ mod tests {
         let x = Tensor::<3>::random([9, 40, 32], Distribution::Normal(0.0, 1.0), &device);
         let w = Tensor::<3>::random([9, 40, 32], Distribution::Normal(0.0, 1.0), &device);
         let run = |threads: usize| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap()
-                .install(|| both_ways(x.clone(), w.clone(), &norm).map(|(fused, _)| fused))
+            on_threads(threads, || {
+                both_ways(x.clone(), w.clone(), &norm).map(|(fused, _)| fused)
+            })
         };
         let bits =
             |parts: [Vec<f32>; 4]| parts.map(|v| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>());

@@ -6,6 +6,7 @@
 
 pub mod allocator;
 pub mod attention;
+pub mod attention_softmax;
 pub mod checkpoint;
 pub mod cql;
 pub mod critic;
@@ -23,6 +24,7 @@ pub mod gaussian_actor;
 pub mod gpt_block;
 pub mod grad_clip;
 pub mod grad_sum;
+mod host_tensor;
 pub mod iql;
 pub mod layer_norm;
 pub mod linear;

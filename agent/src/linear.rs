@@ -15,7 +15,9 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::{backend_extension, tensor::FloatTensor, Autodiff, Backend, Dispatch, Flex};
 use burn::nn::Linear;
-use burn::tensor::{DType, Device, Shape, Tensor, TensorData};
+use burn::tensor::{DType, Device, Shape, Tensor};
+
+use crate::host_tensor::{flex_tensor, last_dim};
 
 /// `layer` applied to `x [..., d_in]`.
 pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
@@ -148,11 +150,6 @@ impl<C: CheckpointStrategy> LinearOps for Autodiff<Flex, C> {
     }
 }
 
-fn last_dim(tensor: &FlexTensor) -> usize {
-    let shape = tensor.layout().shape();
-    shape[shape.num_dims() - 1]
-}
-
 /// `tensor` itself when its values are one contiguous run, else a contiguous copy.
 fn contiguous(tensor: &FlexTensor) -> FlexTensor {
     if tensor.as_slice::<f32>().is_some() {
@@ -160,10 +157,6 @@ fn contiguous(tensor: &FlexTensor) -> FlexTensor {
     } else {
         tensor.to_contiguous()
     }
-}
-
-fn flex_tensor(values: Vec<f32>, shape: Shape) -> FlexTensor {
-    FlexTensor::from_data(TensorData::new(values, shape))
 }
 
 fn forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> FlexTensor {
@@ -271,23 +264,11 @@ fn column_sums(values: &[f32], width: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::host_tensor::testing::{assert_close, on_threads, values};
     use burn::module::{Module, Param};
     use burn::nn::LinearConfig;
     use burn::tensor::Distribution;
-
-    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec::<f32>().unwrap()
-    }
-
-    fn assert_close(what: &str, fused: &[f32], reference: &[f32], tolerance: f32) {
-        assert_eq!(fused.len(), reference.len(), "{what}: lengths");
-        for (i, (a, b)) in fused.iter().zip(reference).enumerate() {
-            assert!(
-                (a - b).abs() <= tolerance * (1.0 + b.abs()),
-                "{what}[{i}]: fused {a}, burn {b}"
-            );
-        }
-    }
+    use burn::tensor::TensorData;
 
     /// A layer with a bias away from 0, so that the bias is seen in the output.
     fn layer(d_in: usize, d_out: usize, device: &Device) -> Linear {
@@ -366,11 +347,9 @@ mod tests {
         let x = Tensor::<3>::random([2, 200, 200], dist, &device);
         let w = Tensor::<3>::random([2, 200, 100], dist, &device);
         let run = |threads: usize| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap()
-                .install(|| both_ways(&layer, x.clone(), w.clone()).map(|(fused, _)| fused))
+            on_threads(threads, || {
+                both_ways(&layer, x.clone(), w.clone()).map(|(fused, _)| fused)
+            })
         };
         let bits =
             |parts: [Vec<f32>; 4]| parts.map(|v| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>());

@@ -1,0 +1,79 @@
+//! What the fused host kernels need of burn-flex's tensors: their f32 values as one slice, new
+//! tensors from vectors, and code compiled for the CPU's vector units.
+
+use std::borrow::Cow;
+
+use burn::backend::flex::FlexTensor;
+use burn::tensor::{Shape, TensorData};
+
+/// The values of `tensor` in row-major order: borrowed when they already lie that way, else
+/// a contiguous copy.
+pub(crate) fn f32_values(tensor: &FlexTensor) -> Cow<'_, [f32]> {
+    match tensor.as_slice::<f32>() {
+        Some(values) => Cow::Borrowed(values),
+        None => Cow::Owned(
+            tensor
+                .to_contiguous()
+                .as_slice::<f32>()
+                .expect("a contiguous f32 tensor")
+                .to_vec(),
+        ),
+    }
+}
+
+/// A row-major tensor of `shape` holding `values`.
+pub(crate) fn flex_tensor(values: Vec<f32>, shape: Shape) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(values, shape))
+}
+
+/// The size of `tensor`'s last dimension.
+pub(crate) fn last_dim(tensor: &FlexTensor) -> usize {
+    let shape = tensor.layout().shape();
+    shape[shape.num_dims() - 1]
+}
+
+/// Runs `work` compiled for AVX2 where the CPU has it. The kernels never fuse a multiply and an
+/// add and keep fixed partial sums, so both paths round alike.
+#[inline(always)]
+pub(crate) fn with_avx2<R>(work: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2<R>(work: impl FnOnce() -> R) -> R {
+            work()
+        }
+        // SAFETY: AVX2 was just detected on this CPU.
+        return unsafe { avx2(work) };
+    }
+    work()
+}
+
+/// Test helpers the fused kernels' tests share.
+#[cfg(test)]
+pub(crate) mod testing {
+    use burn::tensor::Tensor;
+
+    pub(crate) fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    /// Every `fused` value within `tolerance`·(1 + |reference|) of burn's.
+    pub(crate) fn assert_close(what: &str, fused: &[f32], reference: &[f32], tolerance: f32) {
+        assert_eq!(fused.len(), reference.len(), "{what}: lengths");
+        for (i, (a, b)) in fused.iter().zip(reference).enumerate() {
+            assert!(
+                (a - b).abs() <= tolerance * (1.0 + b.abs()),
+                "{what}[{i}]: fused {a}, burn {b}"
+            );
+        }
+    }
+
+    /// Runs `work` on a rayon pool of `threads` threads.
+    pub(crate) fn on_threads<R: Send>(threads: usize, work: impl FnOnce() -> R + Send) -> R {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(work)
+    }
+}
