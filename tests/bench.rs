@@ -118,6 +118,8 @@ fn kernels_prints_both_sides_of_every_fused_kernel_twice() {
             "12",
             "--policy-width",
             "5",
+            "--tokens",
+            "4",
         ])
         .output()
         .unwrap();
@@ -134,12 +136,14 @@ fn kernels_prints_both_sides_of_every_fused_kernel_twice() {
         "layer norm, forward (targets, inference) [12 × 5]",
         "linear + bias, forward and backward (training) [12 × 5 → 20]",
         "linear + bias, forward (targets, inference) [12 × 5 → 20]",
+        "attention weights, dropout and backward (training) [3 × 4 × 4]",
+        "attention weights, forward (targets, inference) [3 × 4 × 4]",
     ] {
         let rows: Vec<&str> = text.lines().filter(|l| l.contains(kernel)).collect();
         assert_eq!(rows.len(), 2, "{kernel}: one row per round\n{text}");
         assert!(rows.iter().all(|r| r.contains('x')), "{text}");
     }
-    for flag in ["--calls", "--policy-width"] {
+    for flag in ["--calls", "--policy-width", "--tokens"] {
         let refused = Command::new(env!("CARGO_BIN_EXE_bench"))
             .args(["kernels", flag, "0"])
             .output()

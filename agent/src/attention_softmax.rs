@@ -300,7 +300,10 @@ mod tests {
         let mut padding = vec![false; 3 * 7];
         padding[7] = true;
         padding[8] = true;
-        attention_bias(Tensor::<2, Bool>::from_data(TensorData::new(padding, [3, 7]), device))
+        attention_bias(Tensor::<2, Bool>::from_data(
+            TensorData::new(padding, [3, 7]),
+            device,
+        ))
     }
 
     /// Weights, d scores of `loss = Σ weights·w` through the fused op and through burn's ops,

@@ -78,10 +78,13 @@ pub fn layer_norm_by_tensor_ops<const D: usize>(
     burn::tensor::module::layer_norm(x, gamma, Some(beta), epsilon)
 }
 
-/// Whether `x` takes the fused kernel: f32 on burn-flex, with or without autodiff, unless the
-/// fused kernels are off ([`crate::fused`]).
+/// Whether `x` takes the fused op: f32 on burn-flex under autodiff, unless the fused kernels are
+/// off ([`crate::fused`]). Without autodiff burn-flex's own layer norm is already one kernel.
 fn fused_here<const D: usize>(x: &Tensor<D>) -> bool {
-    crate::fused::fused_kernels() && x.dtype() == DType::F32 && x.device().inner() == Device::flex()
+    crate::fused::fused_kernels()
+        && x.is_autodiff()
+        && x.dtype() == DType::F32
+        && x.device().inner() == Device::flex()
 }
 
 /// Layer norm as one operation of burn-flex and of its autodiff decorator.

@@ -177,10 +177,7 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> FlexTensor
     let x_values = x.as_slice::<f32>().expect("contiguous");
     let rows = x_values.len() / d_in.max(1);
     // The bias in every row, then the product accumulated onto it.
-    let mut output: Vec<f32> = Vec::with_capacity(rows * d_out);
-    for _ in 0..rows {
-        output.extend_from_slice(b);
-    }
+    let mut output = bias_rows(b, rows);
     if d_in > 0 {
         // SAFETY: every slice holds the rows × columns its strides address.
         unsafe {
@@ -201,6 +198,22 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> FlexTensor
     let last = shape.num_dims() - 1;
     shape[last] = d_out;
     flex_tensor(output, shape)
+}
+
+/// `rows` copies of `bias` in a row-major buffer: the first row, then the filled part copied
+/// after itself until the buffer is full (a handful of large copies, not one per row).
+fn bias_rows(bias: &[f32], rows: usize) -> Vec<f32> {
+    let total = rows * bias.len();
+    let mut output = Vec::with_capacity(total);
+    if total == 0 {
+        return output;
+    }
+    output.extend_from_slice(bias);
+    while output.len() < total {
+        let take = output.len().min(total - output.len());
+        output.extend_from_within(..take);
+    }
+    output
 }
 
 /// burn-flex's rule: split a product across rayon's threads from 192³ multiply-adds on.
@@ -318,6 +331,14 @@ mod tests {
             assert_close("dx", &dx.0, &dx.1, 1e-5);
             assert_close("dW", &dw.0, &dw.1, 1e-4);
             assert_close("db", &db.0, &db.1, 1e-4);
+        }
+    }
+
+    #[test]
+    fn bias_rows_repeats_the_bias_in_every_row() {
+        for rows in [0, 1, 2, 3, 7, 64] {
+            let filled = bias_rows(&[1.0, 2.0, 3.0], rows);
+            assert_eq!(filled, [1.0, 2.0, 3.0].repeat(rows), "{rows} rows");
         }
     }
 

@@ -44,6 +44,14 @@ KERNELS = [
 ]
 
 
+FUSED = [
+    ("critic::mish_parts", "the critics' Mish"),
+    ("layer_norm::", "layer norm"),
+    ("attention_softmax::", "attention weights"),
+    ("linear::", "linear layers' bias and its gradient"),
+]
+
+
 def samples(lines):
     stack = []
     for line in lines:
@@ -75,12 +83,15 @@ def kernel(stack):
     # The gemm crate packs its operands into panels (memmove) and clears its output (memset)
     # inside burn-flex's matmul: that is matrix multiplication's own cost.
     if any(m in leaf for m in ("memmove", "memset", "memcpy")) and any(
-        "ops::matmul::" in frame for frame in stack[1:6]
+        "ops::matmul::" in frame or "linear::gemm_into" in frame for frame in stack[1:6]
     ):
         return KERNELS[0][0]
-    # qtbench's own fused loops, whatever std function (e.g. `Vec`'s `from_iter`) they inline into.
-    if any("critic::mish_parts" in frame for frame in stack[:3]):
-        return "qtbench's fused kernels (the critics' Mish)"
+    # qtbench's own fused loops, whatever std function (e.g. `Vec`'s `from_iter`) they inline
+    # into; the GEMM the fused linear layer calls stays matrix multiplication.
+    if "gemm" not in leaf:
+        for marker, name in FUSED:
+            if any(marker in frame for frame in stack[:3]):
+                return "qtbench's fused kernels: " + name
     for name, markers in KERNELS:
         if any(m in leaf for m in markers):
             return name

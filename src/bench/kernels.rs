@@ -7,7 +7,10 @@ use std::time::Instant;
 use anyhow::Result;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor, TensorData};
+use qtbench_agent::attention::attention_bias;
+use qtbench_agent::attention_softmax::{attention_weights, attention_weights_by_tensor_ops};
 use qtbench_agent::critic::{mish, mish_by_tensor_ops};
+use qtbench_agent::dropout::DropoutRng;
 use qtbench_agent::layer_norm::{layer_norm_by_tensor_ops, LayerNorm, LayerNormConfig};
 use qtbench_agent::linear::linear;
 
@@ -41,13 +44,15 @@ fn ms_per_call(
     start.elapsed().as_secs_f64() * 1e3 / calls as f64
 }
 
-/// The activations' sizes: the critics' `[rows × cols]` (Mish) and the policy's
-/// `[policy_rows × policy_width]` (layer norm).
+/// The activations' sizes: the critics' `[rows × cols]` (Mish), the policy's
+/// `[policy_rows × policy_width]` (layer norm, linear) and its attention over `tokens`
+/// (`policy_rows / tokens` sequences).
 pub(crate) struct KernelShapes {
     pub rows: usize,
     pub cols: usize,
     pub policy_rows: usize,
     pub policy_width: usize,
+    pub tokens: usize,
 }
 
 /// Deterministic activations in [−4, 4).
@@ -103,16 +108,51 @@ fn linear_pass(layer: &Linear, x: Tensor<2>, fused: bool) -> Tensor<2> {
     y
 }
 
+/// The policy's attention weights over `tokens` tokens (causal, no padding), the scores given
+/// as `[batch · tokens, tokens]`; with dropout 0.1 and the scores' gradient for a tracked input.
+fn attention_pass(x: Tensor<2>, tokens: usize, fused: bool) -> Tensor<2> {
+    let [rows, _] = x.dims();
+    let batch = rows / tokens;
+    let device = x.device();
+    let scores = x.clone().reshape([batch, 1, tokens, tokens]);
+    let padding = Tensor::<2, burn::tensor::Bool>::from_data(
+        TensorData::new(vec![false; batch * tokens], [batch, tokens]),
+        &device,
+    );
+    let mask = attention_bias(padding);
+    let mut rng = DropoutRng::seed_from_u64(0);
+    let (rng, prob) = if x.is_tracked() {
+        (Some(&mut rng), 0.1)
+    } else {
+        (None, 0.0)
+    };
+    let y = if fused {
+        attention_weights(scores, 0.125, mask, rng, prob)
+    } else {
+        attention_weights_by_tensor_ops(scores, 0.125, mask, rng, prob)
+    };
+    if x.is_tracked() {
+        let grads = y.clone().sum().backward();
+        black_box(x.grad(&grads));
+    }
+    y.reshape([rows, tokens])
+}
+
 pub(crate) fn bench_kernels(calls: usize, shapes: &KernelShapes) -> Result<()> {
     let KernelShapes {
         rows,
         cols,
         policy_rows,
         policy_width,
+        tokens,
     } = *shapes;
     anyhow::ensure!(
         calls >= 1 && rows >= 1 && cols >= 1 && policy_rows >= 1 && policy_width >= 1,
         "calls, rows, cols, policy rows and policy width must be at least 1"
+    );
+    anyhow::ensure!(
+        tokens >= 1 && policy_rows % tokens == 0,
+        "tokens must be at least 1 and divide the policy rows ({policy_rows}), got {tokens}"
     );
     // The allocator setting `train` runs with, so that buffers are reused as they are there.
     qtbench_agent::keep_freed_tensor_memory();
@@ -121,6 +161,7 @@ pub(crate) fn bench_kernels(calls: usize, shapes: &KernelShapes) -> Result<()> {
         Tensor::<2>::from_data(activations(policy_rows, policy_width), &Device::flex());
     let norm = LayerNormConfig::new(policy_width).init(&Device::flex());
     let mlp_in = LinearConfig::new(policy_width, 4 * policy_width).init(&Device::flex());
+    let attention_input = Tensor::<2>::from_data(activations(policy_rows, tokens), &Device::flex());
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into());
     println!(
         "{:<66} {:>9} {:>9} {:>7}",
@@ -159,6 +200,16 @@ pub(crate) fn bench_kernels(calls: usize, shapes: &KernelShapes) -> Result<()> {
             let fused = ms_per_call(calls, &policy_input, tracked, pass(true));
             let ops = ms_per_call(calls, &policy_input, tracked, pass(false));
             let shape = format!("[{policy_rows} × {policy_width} → {}]", 4 * policy_width);
+            report(&format!("{label} {shape}"), fused, ops, round);
+        }
+        for (label, tracked) in [
+            ("attention weights, dropout and backward (training)", true),
+            ("attention weights, forward (targets, inference)", false),
+        ] {
+            let pass = |fused| move |x| attention_pass(x, tokens, fused);
+            let fused = ms_per_call(calls, &attention_input, tracked, pass(true));
+            let ops = ms_per_call(calls, &attention_input, tracked, pass(false));
+            let shape = format!("[{} × {tokens} × {tokens}]", policy_rows / tokens);
             report(&format!("{label} {shape}"), fused, ops, round);
         }
     }

@@ -105,7 +105,8 @@ pub enum What {
     /// Milliseconds per call of each fused host kernel beside the burn ops it replaces, on the
     /// same activations in this process, alternating, two rounds (the critics' Mish: its value
     /// and slope for a trained critic, its value alone for targets and inference; the policy's
-    /// layer norm and its MLP's first linear layer, with and without their backward passes).
+    /// layer norm, its MLP's first linear layer and its attention weights, with and without
+    /// their backward passes).
     Kernels {
         /// Timed calls per measurement (after two warm-up calls).
         #[arg(long, default_value_t = 200)]
@@ -122,6 +123,10 @@ pub enum What {
         /// Width of the policy (the small preset's d).
         #[arg(long, default_value_t = 64)]
         policy_width: usize,
+        /// Tokens per sequence of the policy's attention (K 10 × 3); the policy rows hold
+        /// policy-rows / tokens sequences.
+        #[arg(long, default_value_t = 30)]
+        tokens: usize,
     },
     /// One measurement of `train` in this process (used by `train`).
     #[command(hide = true)]
@@ -189,12 +194,14 @@ pub fn run(args: Args) -> Result<()> {
             cols,
             policy_rows,
             policy_width,
+            tokens,
         } => {
             let shapes = KernelShapes {
                 rows,
                 cols,
                 policy_rows,
                 policy_width,
+                tokens,
             };
             qtbench_agent::on_tensor_threads(|| bench_kernels(calls, &shapes))
         }
