@@ -24,8 +24,9 @@ fn fake_python(dir: &Path) -> std::path::PathBuf {
     python
 }
 
-/// `bench train` on config B for one step, with the anchors of `scripts` run by a stand-in.
-fn bench_b(dir: &Path, scripts: &Path, extra: &[&str]) -> Output {
+/// `bench train` on config B for one step, with the anchors of `scripts` run by a stand-in;
+/// `extra` before the subcommand, `train_extra` after it.
+fn bench_b_with(dir: &Path, scripts: &Path, extra: &[&str], train_extra: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_bench"))
         .arg("--anchors")
         .arg(fake_python(dir))
@@ -35,8 +36,13 @@ fn bench_b(dir: &Path, scripts: &Path, extra: &[&str]) -> Output {
         .arg(scripts)
         .args(extra)
         .args(["train", "--configs", "b", "--threads", "1", "--steps", "1"])
+        .args(train_extra)
         .output()
         .unwrap()
+}
+
+fn bench_b(dir: &Path, scripts: &Path, extra: &[&str]) -> Output {
+    bench_b_with(dir, scripts, extra, &[])
 }
 
 fn harnesses(dir: &Path) -> std::path::PathBuf {
@@ -159,17 +165,7 @@ fn kernels_prints_both_sides_of_every_fused_kernel_twice() {
 fn compare_kernels_measures_both_kernel_sets_in_every_round() {
     let dir = tempfile::tempdir().unwrap();
     let scripts = harnesses(dir.path());
-    let out = Command::new(env!("CARGO_BIN_EXE_bench"))
-        .arg("--anchors")
-        .arg(fake_python(dir.path()))
-        .arg("--anchor-root")
-        .arg(dir.path())
-        .arg("--anchor-scripts")
-        .arg(&scripts)
-        .args(["train", "--configs", "b", "--threads", "1", "--steps", "1"])
-        .arg("--compare-kernels")
-        .output()
-        .unwrap();
+    let out = bench_b_with(dir.path(), &scripts, &[], &["--compare-kernels"]);
     assert!(
         out.status.success(),
         "{}",

@@ -116,7 +116,7 @@ impl Backward<Flex, 2> for AttentionSoftmaxBackward {
         let [node_scores, node_bias] = ops.parents;
         let output_grad = grads.consume::<Flex>(&ops.node);
         let saved = ops.state;
-        let d_logits = backward(&output_grad, &saved.softmax, &saved.keep);
+        let mut d_logits = backward(&output_grad, &saved.softmax, &saved.keep);
         let shape = saved.softmax.layout().shape().clone();
         if let Some(node) = node_bias {
             // The mask is shared by the heads: its gradient sums theirs.
@@ -133,8 +133,10 @@ impl Backward<Flex, 2> for AttentionSoftmaxBackward {
             grads.register::<Flex>(node.id, flex_tensor(d_bias, bias_shape));
         }
         if let Some(node) = node_scores {
-            let scaled = d_logits.iter().map(|g| g * saved.scale).collect();
-            grads.register::<Flex>(node.id, flex_tensor(scaled, shape));
+            for g in d_logits.iter_mut() {
+                *g *= saved.scale;
+            }
+            grads.register::<Flex>(node.id, flex_tensor(d_logits, shape));
         }
     }
 }
@@ -182,7 +184,6 @@ fn forward(scores: &FlexTensor, bias: &FlexTensor, keep: &FlexTensor, scale: f32
     let shape = scores.layout().shape().clone();
     let (h, m, n) = (shape[1], shape[2], shape[3]);
     let (scores, bias, keep) = (f32_values(scores), f32_values(bias), f32_values(keep));
-    assert_eq!(last_dim_of(&shape), n);
     assert!(
         keep.is_empty() || keep.len() == scores.len(),
         "dropout mask of another size"
@@ -202,23 +203,16 @@ fn forward(scores: &FlexTensor, bias: &FlexTensor, keep: &FlexTensor, scale: f32
                 }
             })
         });
+    let softmax = flex_tensor(softmax, shape.clone());
+    // Without dropout the weights are the softmax itself: one buffer, shared.
     let output = if keep.is_empty() {
         softmax.clone()
     } else {
-        softmax
-            .iter()
-            .zip(keep.iter())
-            .map(|(s, k)| s * k)
-            .collect()
+        let values = f32_values(&softmax);
+        let dropped = values.iter().zip(keep.iter()).map(|(s, k)| s * k).collect();
+        flex_tensor(dropped, shape)
     };
-    ForwardPass {
-        output: flex_tensor(output, shape.clone()),
-        softmax: flex_tensor(softmax, shape),
-    }
-}
-
-fn last_dim_of(shape: &Shape) -> usize {
-    shape[shape.num_dims() - 1]
+    ForwardPass { output, softmax }
 }
 
 /// softmax(scale · scores + mask) of one row into `out`. Exponents below −87 (masked keys)
@@ -292,7 +286,7 @@ fn logit_grad_row(g: &[f32], y: &[f32], keep: Option<&[f32]>, out: &mut [f32]) {
 mod tests {
     use super::*;
     use crate::attention::attention_bias;
-    use crate::host_tensor::testing::{assert_close, on_threads, values};
+    use crate::host_tensor::testing::{assert_close, on_threads, paired, values};
     use burn::tensor::{Bool, Distribution};
 
     /// A causal mask over 7 tokens for 3 sequences, the first two tokens of the second padding.
@@ -322,9 +316,7 @@ mod tests {
             let grads = (y.clone() * w.clone()).sum().backward();
             [values(y), values(scores.grad(&grads).unwrap())]
         };
-        let (fused, reference) = (run(true), run(false));
-        let mut pairs = fused.into_iter().zip(reference);
-        std::array::from_fn(|_| pairs.next().unwrap())
+        paired(run(true), run(false))
     }
 
     #[test]

@@ -68,6 +68,15 @@ pub(crate) mod testing {
         }
     }
 
+    /// The fused side's and the reference side's results, paired part by part.
+    pub(crate) fn paired<const N: usize>(
+        fused: [Vec<f32>; N],
+        reference: [Vec<f32>; N],
+    ) -> [(Vec<f32>, Vec<f32>); N] {
+        let mut pairs = fused.into_iter().zip(reference);
+        std::array::from_fn(|_| pairs.next().unwrap())
+    }
+
     /// Runs `work` on a rayon pool of `threads` threads.
     pub(crate) fn on_threads<R: Send>(threads: usize, work: impl FnOnce() -> R + Send) -> R {
         rayon::ThreadPoolBuilder::new()

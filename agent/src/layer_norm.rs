@@ -424,7 +424,7 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::host_tensor::testing::{assert_close, on_threads, values};
+    use crate::host_tensor::testing::{assert_close, on_threads, paired, values};
     use burn::tensor::{Distribution, TensorData};
 
     /// A layer norm with γ and β away from 1 and 0, so that their gradients and the γ in dx
@@ -454,9 +454,7 @@ mod tests {
                 values(norm.beta.val().grad(&grads).unwrap()),
             ]
         };
-        let (fused, reference) = (run(true), run(false));
-        let mut pairs = fused.into_iter().zip(reference);
-        std::array::from_fn(|_| pairs.next().unwrap())
+        paired(run(true), run(false))
     }
 
     #[test]

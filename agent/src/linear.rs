@@ -17,7 +17,7 @@ use burn::backend::{backend_extension, tensor::FloatTensor, Autodiff, Backend, D
 use burn::nn::Linear;
 use burn::tensor::{DType, Device, Shape, Tensor};
 
-use crate::host_tensor::{flex_tensor, last_dim};
+use crate::host_tensor::{f32_values, flex_tensor, last_dim};
 
 /// `layer` applied to `x [..., d_in]`.
 pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
@@ -70,15 +70,14 @@ impl Backward<Flex, 3> for LinearBackward {
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
         let [node_x, node_weight, node_bias] = ops.parents;
         let output_grad = grads.consume::<Flex>(&ops.node);
-        let dy = contiguous(&output_grad);
-        let d_out = last_dim(&dy);
-        let dy_values = dy.as_slice::<f32>().expect("contiguous");
+        let d_out = last_dim(&output_grad);
+        let dy_values = f32_values(&output_grad);
         let rows = dy_values.len() / d_out;
         if let Some(node) = node_x {
-            let weight = contiguous(ops.state.weight.as_ref().expect("saved when x is tracked"));
+            let weight = ops.state.weight.as_ref().expect("saved when x is tracked");
             let d_in = weight.layout().shape()[0];
             let mut dx = vec![0.0f32; rows * d_in];
-            let w = weight.as_slice::<f32>().expect("contiguous");
+            let w = f32_values(weight);
             // dx [rows, d_in] = dy [rows, d_out] · Wᵀ (Wᵀ read through W's strides).
             // SAFETY: every slice holds the rows × columns its strides address.
             unsafe {
@@ -86,19 +85,19 @@ impl Backward<Flex, 3> for LinearBackward {
                     (rows, d_in, d_out),
                     &mut dx,
                     false,
-                    (dy_values, d_out as isize, 1),
-                    (w, 1, d_out as isize),
+                    (&dy_values, d_out as isize, 1),
+                    (&w, 1, d_out as isize),
                 );
             }
-            let mut shape = dy.layout().shape().clone();
+            let mut shape = output_grad.layout().shape().clone();
             let last = shape.num_dims() - 1;
             shape[last] = d_in;
             grads.register::<Flex>(node.id, flex_tensor(dx, shape));
         }
         if let Some(node) = node_weight {
-            let x = contiguous(ops.state.x.as_ref().expect("saved when W is tracked"));
-            let d_in = last_dim(&x);
-            let x_values = x.as_slice::<f32>().expect("contiguous");
+            let x = ops.state.x.as_ref().expect("saved when W is tracked");
+            let d_in = last_dim(x);
+            let x_values = f32_values(x);
             let mut dw = vec![0.0f32; d_in * d_out];
             // dW [d_in, d_out] = xᵀ [d_in, rows] · dy [rows, d_out].
             // SAFETY: as above.
@@ -107,8 +106,8 @@ impl Backward<Flex, 3> for LinearBackward {
                     (d_in, d_out, rows),
                     &mut dw,
                     false,
-                    (x_values, 1, d_in as isize),
-                    (dy_values, d_out as isize, 1),
+                    (&x_values, 1, d_in as isize),
+                    (&dy_values, d_out as isize, 1),
                 );
             }
             grads.register::<Flex>(node.id, flex_tensor(dw, Shape::new([d_in, d_out])));
@@ -116,7 +115,7 @@ impl Backward<Flex, 3> for LinearBackward {
         if let Some(node) = node_bias {
             grads.register::<Flex>(
                 node.id,
-                flex_tensor(column_sums(dy_values, d_out), Shape::new([d_out])),
+                flex_tensor(column_sums(&dy_values, d_out), Shape::new([d_out])),
             );
         }
     }
@@ -150,34 +149,24 @@ impl<C: CheckpointStrategy> LinearOps for Autodiff<Flex, C> {
     }
 }
 
-/// `tensor` itself when its values are one contiguous run, else a contiguous copy.
-fn contiguous(tensor: &FlexTensor) -> FlexTensor {
-    if tensor.as_slice::<f32>().is_some() {
-        tensor.clone()
-    } else {
-        tensor.to_contiguous()
-    }
-}
-
 fn forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> FlexTensor {
-    let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
     let w_shape = weight.layout().shape();
     let (d_in, d_out) = (w_shape[0], w_shape[1]);
     assert_eq!(
-        last_dim(&x),
+        last_dim(x),
         d_in,
         "linear: input width against the weight's rows"
     );
-    let b = bias.as_slice::<f32>().expect("contiguous");
+    let b = f32_values(bias);
     assert_eq!(
         b.len(),
         d_out,
         "linear: bias length against the weight's columns"
     );
-    let x_values = x.as_slice::<f32>().expect("contiguous");
+    let x_values = f32_values(x);
     let rows = x_values.len() / d_in.max(1);
     // The bias in every row, then the product accumulated onto it.
-    let mut output = bias_rows(b, rows);
+    let mut output = bias_rows(&b, rows);
     if d_in > 0 {
         // SAFETY: every slice holds the rows × columns its strides address.
         unsafe {
@@ -185,12 +174,8 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> FlexTensor
                 (rows, d_out, d_in),
                 &mut output,
                 true,
-                (x_values, d_in as isize, 1),
-                (
-                    weight.as_slice::<f32>().expect("contiguous"),
-                    d_out as isize,
-                    1,
-                ),
+                (&x_values, d_in as isize, 1),
+                (&f32_values(weight), d_out as isize, 1),
             );
         }
     }
@@ -277,7 +262,7 @@ fn column_sums(values: &[f32], width: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::host_tensor::testing::{assert_close, on_threads, values};
+    use crate::host_tensor::testing::{assert_close, on_threads, paired, values};
     use burn::module::{Module, Param};
     use burn::nn::LinearConfig;
     use burn::tensor::Distribution;
@@ -311,9 +296,7 @@ mod tests {
                 values(layer.bias.as_ref().unwrap().val().grad(&grads).unwrap()),
             ]
         };
-        let (fused, reference) = (run(true), run(false));
-        let mut pairs = fused.into_iter().zip(reference);
-        std::array::from_fn(|_| pairs.next().unwrap())
+        paired(run(true), run(false))
     }
 
     #[test]

@@ -49,34 +49,25 @@ fn switched_off_the_kernels_give_burns_ops_bit_for_bit() {
         norm.beta.val(),
         1e-5,
     ));
+    let attention = || {
+        bits(attention_weights(
+            scores.clone(),
+            0.5,
+            mask.clone(),
+            None,
+            0.0,
+        ))
+    };
     assert!(fused_kernels(), "on by default");
     // The fused Mish and attention weights round their exponentials differently: on, they are
     // not burn's bit for bit.
     assert_ne!(bits(mish(x.clone())), reference_mish);
-    assert_ne!(
-        bits(attention_weights(
-            scores.clone(),
-            0.5,
-            mask.clone(),
-            None,
-            0.0
-        )),
-        reference_attention
-    );
+    assert_ne!(attention(), reference_attention);
     set_fused_kernels(false);
     assert_eq!(bits(mish(x.clone())), reference_mish);
     assert_eq!(bits(norm.forward(x.clone())), reference_norm);
     assert_eq!(bits(linear(&layer, x.clone())), reference_linear);
-    assert_eq!(
-        bits(attention_weights(
-            scores.clone(),
-            0.5,
-            mask.clone(),
-            None,
-            0.0
-        )),
-        reference_attention
-    );
+    assert_eq!(attention(), reference_attention);
     set_fused_kernels(true);
     assert_ne!(bits(mish(x)), reference_mish);
 }

@@ -172,45 +172,49 @@ pub(crate) fn bench_kernels(calls: usize, shapes: &KernelShapes) -> Result<()> {
     );
     let critic = format!("[{rows} × {cols}]");
     let policy = format!("[{policy_rows} × {policy_width}]");
+    let linear_shape = format!("[{policy_rows} × {policy_width} → {}]", 4 * policy_width);
+    let attention_shape = format!("[{} × {tokens} × {tokens}]", policy_rows / tokens);
     for round in 1..=ROUNDS {
-        for (label, tracked) in [
-            ("critic Mish, value and slope (a trained critic)", true),
-            ("critic Mish, value only (targets, inference)", false),
+        let compare = |label: &str,
+                       input: &Tensor<2>,
+                       tracked: bool,
+                       pass: &dyn Fn(Tensor<2>, bool) -> Tensor<2>| {
+            let fused = ms_per_call(calls, input, tracked, |x| pass(x, true));
+            let ops = ms_per_call(calls, input, tracked, |x| pass(x, false));
+            report(label, fused, ops, round);
+        };
+        let mish_pass = |x, fused| {
+            if fused {
+                mish(x)
+            } else {
+                mish_by_tensor_ops(x)
+            }
+        };
+        let norm_pass = |x, fused| layer_norm_pass(&norm, x, fused);
+        let linear = |x, fused| linear_pass(&mlp_in, x, fused);
+        let attention = |x, fused| attention_pass(x, tokens, fused);
+        for (kind, tracked) in [
+            ("value and slope (a trained critic)", true),
+            ("value only (targets, inference)", false),
         ] {
-            let fused = ms_per_call(calls, &critic_input, tracked, mish);
-            let ops = ms_per_call(calls, &critic_input, tracked, mish_by_tensor_ops);
-            report(&format!("{label} {critic}"), fused, ops, round);
+            let label = format!("critic Mish, {kind} {critic}");
+            compare(&label, &critic_input, tracked, &mish_pass);
         }
-        for (label, tracked) in [
-            ("layer norm, forward and backward (training)", true),
-            ("layer norm, forward (targets, inference)", false),
+        for (kind, tracked) in [
+            ("forward and backward (training)", true),
+            ("forward (targets, inference)", false),
         ] {
-            let norm = &norm;
-            let pass = |fused| move |x| layer_norm_pass(norm, x, fused);
-            let fused = ms_per_call(calls, &policy_input, tracked, pass(true));
-            let ops = ms_per_call(calls, &policy_input, tracked, pass(false));
-            report(&format!("{label} {policy}"), fused, ops, round);
+            let label = format!("layer norm, {kind} {policy}");
+            compare(&label, &policy_input, tracked, &norm_pass);
+            let label = format!("linear + bias, {kind} {linear_shape}");
+            compare(&label, &policy_input, tracked, &linear);
         }
-        for (label, tracked) in [
-            ("linear + bias, forward and backward (training)", true),
-            ("linear + bias, forward (targets, inference)", false),
+        for (kind, tracked) in [
+            ("dropout and backward (training)", true),
+            ("forward (targets, inference)", false),
         ] {
-            let layer = &mlp_in;
-            let pass = |fused| move |x| linear_pass(layer, x, fused);
-            let fused = ms_per_call(calls, &policy_input, tracked, pass(true));
-            let ops = ms_per_call(calls, &policy_input, tracked, pass(false));
-            let shape = format!("[{policy_rows} × {policy_width} → {}]", 4 * policy_width);
-            report(&format!("{label} {shape}"), fused, ops, round);
-        }
-        for (label, tracked) in [
-            ("attention weights, dropout and backward (training)", true),
-            ("attention weights, forward (targets, inference)", false),
-        ] {
-            let pass = |fused| move |x| attention_pass(x, tokens, fused);
-            let fused = ms_per_call(calls, &attention_input, tracked, pass(true));
-            let ops = ms_per_call(calls, &attention_input, tracked, pass(false));
-            let shape = format!("[{} × {tokens} × {tokens}]", policy_rows / tokens);
-            report(&format!("{label} {shape}"), fused, ops, round);
+            let label = format!("attention weights, {kind} {attention_shape}");
+            compare(&label, &attention_input, tracked, &attention);
         }
     }
     Ok(())
