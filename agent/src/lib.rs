@@ -7,6 +7,7 @@
 pub mod allocator;
 pub mod attention;
 pub mod attention_softmax;
+pub mod bf16_gemm;
 pub mod checkpoint;
 pub mod cql;
 pub mod critic;
@@ -29,6 +30,7 @@ pub mod iql;
 pub mod layer_norm;
 pub mod linear;
 pub mod mlp;
+pub mod precision;
 pub mod presets;
 pub mod qdt;
 pub mod qt;

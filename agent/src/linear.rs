@@ -5,8 +5,9 @@
 //! over the rows for the bias. On the host ([`crate::fused`] on, f32 on burn-flex) [`linear`]
 //! writes the bias into the output first and lets the GEMM (the `gemm` crate that burn-flex
 //! multiplies with, with burn-flex's threading rule) accumulate the product onto it, and
-//! backward takes the bias gradient's column sums in one pass beside the two products.
-//! Elsewhere it is burn's `Linear::forward`.
+//! backward takes the bias gradient's column sums in one pass beside the two products. With
+//! `--precision bf16` ([`crate::precision`]) all three products round their operands to bf16
+//! ([`crate::bf16_gemm`]). Elsewhere it is burn's `Linear::forward`.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -17,7 +18,9 @@ use burn::backend::{backend_extension, tensor::FloatTensor, Autodiff, Backend, D
 use burn::nn::Linear;
 use burn::tensor::{DType, Device, Shape, Tensor};
 
+use crate::bf16_gemm::gemm_bf16_into;
 use crate::host_tensor::{f32_values, flex_tensor, last_dim};
+use crate::precision::{matmul_precision, MatmulPrecision};
 
 /// `layer` applied to `x [..., d_in]`.
 pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
@@ -85,8 +88,8 @@ impl Backward<Flex, 3> for LinearBackward {
                     (rows, d_in, d_out),
                     &mut dx,
                     false,
-                    (&dy_values, d_out as isize, 1),
-                    (&w, 1, d_out as isize),
+                    (&dy_values, d_out, 1),
+                    (&w, 1, d_out),
                 );
             }
             let mut shape = output_grad.layout().shape().clone();
@@ -106,8 +109,8 @@ impl Backward<Flex, 3> for LinearBackward {
                     (d_in, d_out, rows),
                     &mut dw,
                     false,
-                    (&x_values, 1, d_in as isize),
-                    (&dy_values, d_out as isize, 1),
+                    (&x_values, 1, d_in),
+                    (&dy_values, d_out, 1),
                 );
             }
             grads.register::<Flex>(node.id, flex_tensor(dw, Shape::new([d_in, d_out])));
@@ -174,8 +177,8 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> FlexTensor
                 (rows, d_out, d_in),
                 &mut output,
                 true,
-                (&x_values, d_in as isize, 1),
-                (&f32_values(weight), d_out as isize, 1),
+                (&x_values, d_in, 1),
+                (&f32_values(weight), d_out, 1),
             );
         }
     }
@@ -201,11 +204,12 @@ fn bias_rows(bias: &[f32], rows: usize) -> Vec<f32> {
     output
 }
 
-/// burn-flex's rule: split a product across rayon's threads from 192³ multiply-adds on.
+/// burn-flex's rule: split a product across rayon's threads from 192³ multiply-adds on (the
+/// bf16 product too: on two threads no other threshold measured better).
 const PARALLEL_THRESHOLD: usize = 192 * 192 * 192;
 
 /// `dst [m, n]` (row-major) = `dst` (when `accumulate`, else 0) + lhs [m, k] · rhs [k, n], each
-/// operand given as (values, row stride, column stride).
+/// operand given as (values, row stride, column stride), at [`matmul_precision`].
 ///
 /// # Safety
 /// Each operand's strides must address only elements inside its slice for its shape.
@@ -213,11 +217,26 @@ unsafe fn gemm_into(
     (m, n, k): (usize, usize, usize),
     dst: &mut [f32],
     accumulate: bool,
-    (lhs, lhs_rs, lhs_cs): (&[f32], isize, isize),
-    (rhs, rhs_rs, rhs_cs): (&[f32], isize, isize),
+    (lhs, lhs_rs, lhs_cs): (&[f32], usize, usize),
+    (rhs, rhs_rs, rhs_cs): (&[f32], usize, usize),
 ) {
     assert_eq!(dst.len(), m * n);
-    let parallelism = if m.saturating_mul(n).saturating_mul(k) >= PARALLEL_THRESHOLD {
+    let work = m.saturating_mul(n).saturating_mul(k);
+    if matmul_precision() == MatmulPrecision::Bf16 {
+        // SAFETY: the caller vouches for the operands' strides.
+        unsafe {
+            gemm_bf16_into(
+                (m, n, k),
+                dst,
+                accumulate,
+                (lhs, lhs_rs, lhs_cs),
+                (rhs, rhs_rs, rhs_cs),
+                work >= PARALLEL_THRESHOLD,
+            )
+        };
+        return;
+    }
+    let parallelism = if work >= PARALLEL_THRESHOLD {
         gemm::Parallelism::Rayon(0)
     } else {
         gemm::Parallelism::None
@@ -233,11 +252,11 @@ unsafe fn gemm_into(
             n as isize,
             accumulate,
             lhs.as_ptr(),
-            lhs_cs,
-            lhs_rs,
+            lhs_cs as isize,
+            lhs_rs as isize,
             rhs.as_ptr(),
-            rhs_cs,
-            rhs_rs,
+            rhs_cs as isize,
+            rhs_rs as isize,
             1.0,
             1.0,
             false,
