@@ -401,3 +401,46 @@ fn iql_learns_umaze_and_resumes() {
         "maze2d: the Gaussian actor"
     );
 }
+
+/// `--precision bf16` trains with bf16 products where the CPU has AVX512-BF16, says so in
+/// result.json, and will not resume as f32; elsewhere it is refused before anything is written.
+#[test]
+fn bf16_runs_are_recorded_as_such_and_never_resumed_at_another_precision() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("umaze");
+    collect_dense_umaze(&data);
+    let out = tmp.path().join("run");
+    let run = |precision: &str| {
+        Command::new(env!("CARGO_BIN_EXE_train"))
+            .args(["--method", "qt", "--steps", "4", "--eval-every", "4"])
+            .args(["--eval-episodes", "1", "--precision", precision])
+            .arg("--dataset")
+            .arg(&data)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    let bf16 = run("bf16");
+    if !qtbench_agent::bf16_gemm::available() {
+        assert!(!bf16.status.success());
+        assert!(stderr(&bf16).contains("AVX512-BF16"), "{}", stderr(&bf16));
+        assert!(!out.join("result.json").exists());
+        return;
+    }
+    assert!(bf16.status.success(), "{}", stderr(&bf16));
+    let result = result_of(&out);
+    assert_eq!(result["matmul_precision"], "bf16");
+    assert_eq!(result["summary"]["matmul_precision"], "bf16");
+    let f32_again = run("f32");
+    assert!(!f32_again.status.success());
+    let err = stderr(&f32_again);
+    assert!(err.contains("was trained with --precision bf16"), "{err}");
+    let unknown = run("fp8");
+    assert!(!unknown.status.success());
+    assert!(
+        stderr(&unknown).contains("known: f32, bf16"),
+        "{}",
+        stderr(&unknown)
+    );
+}

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Result};
 use clap::{Parser, ValueEnum};
+use qtbench_agent::precision::MatmulPrecision;
 use qtbench_agent::presets::{
     cql_hyperparameters, iql_hyperparameters, is_locomotion, task_hyperparameters,
     td3bc_hyperparameters, SMALL_DENSE_LOCOMOTION_ETA, SMALL_LOCOMOTION_CRITIC_HIDDEN,
@@ -105,6 +106,12 @@ pub struct Args {
     /// hopper's deterministic actor).
     #[arg(long, value_enum, default_value = "qt")]
     pub(crate) method: Algorithm,
+    /// How the linear layers multiply on the host: f32, or bf16 (operands rounded to bf16,
+    /// products and sums f32; needs a CPU with AVX512-BF16). Attention's products, the
+    /// parameters and the optimiser stay f32. Recorded in result.json; the default output
+    /// directory ends in -bf16. Its effect on learning: docs/benchmarks.md.
+    #[arg(long, default_value = "f32")]
+    pub(crate) precision: MatmulPrecision,
     /// Network sizes; small on the locomotion bodies: QT's critics 3×256 (as the quick
     /// tables); CQL small: 3×64 actor and critics, batch 64; CQL paper: CORL's 3×256, batch 256;
     /// TD3+BC and IQL small: 2×64, batch 64; paper: CORL's 2×256, batch 256.

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use burn::tensor::Device;
 use qtbench_agent::checkpoint;
+use qtbench_agent::precision::MatmulPrecision;
 use qtbench_agent::qdt::{relabel_returns, state_values};
 use qtbench_agent::{CqlConfig, CqlTrainer, DeviceChoice, TransitionSampler};
 use qtbench_datasets::format::{sha256_hex, write_atomic};
@@ -47,6 +48,10 @@ pub(crate) fn cql_stage(
     // stays out of the key, which keeps the keys of stages trained before `--device`).
     if args.device != DeviceChoice::Cpu {
         key["device"] = serde_json::json!(args.device.to_string());
+    }
+    // Likewise a stage trained with bf16 products (f32 stays out of the key).
+    if args.precision != MatmulPrecision::F32 {
+        key["matmul_precision"] = serde_json::json!(args.precision);
     }
     let key = &sha256_hex(key.to_string().as_bytes())[..16];
     let dir = args
@@ -102,6 +107,7 @@ pub(crate) fn cql_stage(
         extra: serde_json::json!({
             "dataset_sha256": manifest.sha256,
             "device": args.device.to_string(),
+            "matmul_precision": args.precision,
         }),
         record,
         rtg_targets: Vec::new(),

@@ -8,6 +8,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
+use qtbench_agent::precision::{matmul_precision, MatmulPrecision};
 use qtbench_agent::EvalResult;
 use qtbench_datasets::format::write_atomic;
 use qtbench_datasets::Manifest;
@@ -32,6 +33,13 @@ pub(crate) struct RunSummary {
     /// reports it; labelled as such).
     pub(crate) best: Option<(usize, EvalResult)>,
     pub(crate) train_seconds: f64,
+    /// How the linear layers multiplied (absent: f32, as every run before bf16 existed).
+    #[serde(default, skip_serializing_if = "is_f32")]
+    pub(crate) matmul_precision: MatmulPrecision,
+}
+
+fn is_f32(precision: &MatmulPrecision) -> bool {
+    *precision == MatmulPrecision::F32
 }
 
 /// Drops log lines written after the checkpoint at `steps_done` (by an interrupted run), so a
@@ -253,7 +261,7 @@ pub(crate) fn drive(
 }
 
 /// A resumed run's summary (its log cut back to the checkpoint), or a fresh one (its old log
-/// removed).
+/// removed); a checkpoint trained at another matmul precision is refused, not mixed.
 pub(crate) fn start_summary(
     resumed: Option<RunSummary>,
     out: &Path,
@@ -266,6 +274,14 @@ pub(crate) fn start_summary(
     let log_path = out.join("log.jsonl");
     match resumed {
         Some(summary) => {
+            let now = matmul_precision();
+            if summary.matmul_precision != now {
+                anyhow::bail!(
+                    "{} was trained with --precision {}, this run asks for {now}",
+                    out.display(),
+                    summary.matmul_precision
+                );
+            }
             eprintln!("resuming {} at step {step}", out.display());
             truncate_log(&log_path, step)?;
             Ok(summary)
@@ -280,6 +296,7 @@ pub(crate) fn start_summary(
                 method: Some(method.name().to_string()),
                 seed,
                 steps,
+                matmul_precision: matmul_precision(),
                 ..RunSummary::default()
             })
         }

@@ -11,6 +11,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+use qtbench_agent::precision::{set_matmul_precision, MatmulPrecision};
 use qtbench_datasets::format::write_atomic;
 use qtbench_datasets::Manifest;
 
@@ -41,6 +42,14 @@ pub(crate) fn print_result(
     );
 }
 
+/// What `result.json` records of where and how a run computed.
+fn run_extra(args: &Args) -> serde_json::Value {
+    serde_json::json!({
+        "device": args.device.to_string(),
+        "matmul_precision": args.precision,
+    })
+}
+
 pub fn run(args: Args) -> Result<()> {
     if args.method != Algorithm::Qdt {
         if let Some(flag) = [
@@ -60,12 +69,24 @@ pub fn run(args: Args) -> Result<()> {
         bail!("--eval-every, --cql-eval-every and --cql-steps must be positive");
     }
     let device = args.device.device().map_err(|e| anyhow::anyhow!(e))?;
+    if args.precision != MatmulPrecision::F32 && !args.device.is_host() {
+        bail!(
+            "--precision {} applies to the host's linear layers; --device {} computes in f32",
+            args.precision,
+            args.device
+        );
+    }
+    set_matmul_precision(args.precision).map_err(|e| anyhow::anyhow!(e))?;
     let dataset = qtbench_datasets::load(&args.dataset)
         .with_context(|| format!("loading dataset {}", args.dataset.display()))?;
     let manifest = dataset.manifest.clone();
     let out = args.out.clone().unwrap_or_else(|| {
+        let precision = match args.precision {
+            MatmulPrecision::F32 => "",
+            MatmulPrecision::Bf16 => "-bf16",
+        };
         PathBuf::from("results/train").join(format!(
-            "{}-{}-s{}",
+            "{}-{}-s{}{precision}",
             manifest.dataset,
             args.method.name(),
             args.seed
@@ -102,7 +123,7 @@ pub fn run(args: Args) -> Result<()> {
         steps,
         eval_every: args.eval_every.unwrap_or((steps / 5).max(1)),
         config,
-        extra: serde_json::json!({ "device": args.device.to_string() }),
+        extra: run_extra(&args),
         record: args.record.as_deref(),
         rtg_targets: Vec::new(),
     };
@@ -161,7 +182,9 @@ pub fn run(args: Args) -> Result<()> {
         (None, serde_json::json!({}))
     };
     let mut extra = extra;
-    extra["device"] = serde_json::json!(args.device.to_string());
+    for (key, value) in run_extra(&args).as_object().expect("an object") {
+        extra[key] = value.clone();
+    }
     let (mut learner, resumed) = TransformerLearner::open(
         &config,
         &dataset,
