@@ -88,7 +88,7 @@ fn anchors_run_on_the_device_bench_measures_unless_told_otherwise() {
     );
     let calls = std::fs::read_to_string(dir.path().join("calls.txt")).unwrap();
     assert!(
-        calls.lines().all(|l| l.ends_with("--device cuda:0")),
+        calls.lines().all(|l| l.contains("--device cuda:0")),
         "{calls}"
     );
     assert!(String::from_utf8_lossy(&out.stdout).contains("in PyTorch on cuda:0"));
@@ -159,6 +159,23 @@ fn kernels_prints_both_sides_of_every_fused_kernel_twice() {
     }
 }
 
+/// The config B rows of a successful `bench train` of two rounds with two measurements each.
+fn two_rows_a_round(out: &Output) -> Vec<String> {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8_lossy(&out.stdout);
+    let rows: Vec<String> = table
+        .lines()
+        .filter(|l| l.starts_with("b "))
+        .map(str::to_string)
+        .collect();
+    assert_eq!(rows.len(), 4, "two rows per round\n{table}");
+    rows
+}
+
 /// `--compare-kernels` measures burn's tensor ops and then the fused kernels in every round,
 /// and sets the anchor beside the fused row.
 #[test]
@@ -166,22 +183,52 @@ fn compare_kernels_measures_both_kernel_sets_in_every_round() {
     let dir = tempfile::tempdir().unwrap();
     let scripts = harnesses(dir.path());
     let out = bench_b_with(dir.path(), &scripts, &[], &["--compare-kernels"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let table = String::from_utf8_lossy(&out.stdout);
-    let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("b ")).collect();
-    assert_eq!(rows.len(), 4, "two rows per round\n{table}");
-    for (i, row) in rows.iter().enumerate() {
+    for (i, row) in two_rows_a_round(&out).iter().enumerate() {
         let round = format!("round {}", i / 2 + 1);
         assert!(row.contains(&round), "{row}");
         if i % 2 == 0 {
             assert!(row.ends_with("burn's tensor ops"), "{row}");
         } else {
-            assert!(row.contains("fused kernels, "), "{row}");
+            assert!(row.contains("fused kernels at f32, "), "{row}");
+            assert!(row.contains("x burn's tensor ops; "), "{row}");
             assert!(row.contains("official QT in PyTorch"), "{row}");
         }
     }
+}
+
+/// `--precision f32,bf16` measures both precisions in every round, the anchor at the same
+/// precision each time (PyTorch's bf16 autocast for bf16); a CPU without AVX512-BF16 is told so
+/// before anything runs.
+#[test]
+fn precisions_are_measured_side_by_side_with_the_anchor_at_each() {
+    let dir = tempfile::tempdir().unwrap();
+    let scripts = harnesses(dir.path());
+    let out = bench_b_with(dir.path(), &scripts, &[], &["--precision", "f32,bf16"]);
+    if !qtbench_agent::bf16_gemm::available() {
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("AVX512-BF16"), "{err}");
+        assert!(!dir.path().join("calls.txt").exists());
+        return;
+    }
+    for (i, row) in two_rows_a_round(&out).iter().enumerate() {
+        assert!(row.contains(&format!("round {}", i / 2 + 1)), "{row}");
+        if i % 2 == 0 {
+            assert!(row.contains("fused kernels at f32; "), "{row}");
+            assert!(row.contains("official QT in PyTorch on cpu"), "{row}");
+        } else {
+            assert!(row.contains("fused kernels at bf16, "), "{row}");
+            assert!(row.contains("x the fused step at f32; "), "{row}");
+            assert!(
+                row.contains("in PyTorch under bf16 autocast on cpu"),
+                "{row}"
+            );
+        }
+    }
+    let calls = std::fs::read_to_string(dir.path().join("calls.txt")).unwrap();
+    let precisions: Vec<&str> = calls
+        .lines()
+        .map(|l| l.split("--precision ").nth(1).unwrap_or("none"))
+        .collect();
+    assert_eq!(precisions, ["f32", "bf16", "f32", "bf16"], "{calls}");
 }

@@ -24,6 +24,8 @@ parser.add_argument("--corl", required=True, help="a checkout of tinkoff-ai/CORL
 parser.add_argument("--threads", type=int, default=1)
 parser.add_argument("--steps", type=int, default=20)
 parser.add_argument("--device", default="cpu", help="cpu, or cuda[:N]")
+parser.add_argument("--precision", choices=["f32", "bf16"], default="f32",
+                    help="bf16: the step under PyTorch's bf16 autocast (step_clock.precision)")
 args = parser.parse_args()
 
 import numpy as np  # noqa: E402
@@ -52,7 +54,8 @@ learner = cql.ContinuousCQL(
     cql_alpha=10.0, cql_max_target_backup=False, cql_clip_diff_min=-np.inf,
     cql_clip_diff_max=np.inf, device=str(device))
 
-ms = ms_per_step(learner, device, (batch, state_dim, action_dim), args.steps, warmup=3)
+ms = ms_per_step(learner, device, (batch, state_dim, action_dim), args.steps, warmup=3,
+                 precision_name=args.precision)
 
 m, k, n = 31 * batch, 256, 256
 x, w = torch.ones(m, k, device=device), torch.ones(k, n, device=device)
@@ -67,5 +70,5 @@ with torch.no_grad():
         best = min(best, (time.perf_counter() - start) / 10)
 name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
 print(json.dumps({"anchor": "corl-cql", "torch": torch.__version__, "device": name,
-                  "threads": args.threads,
+                  "threads": args.threads, "precision": args.precision,
                   "ms_per_step": ms, "gemm_gflops": 2 * m * k * n / best / 1e9}))

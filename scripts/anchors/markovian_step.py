@@ -21,6 +21,8 @@ parser.add_argument("--method", required=True, choices=["td3bc", "iql"])
 parser.add_argument("--threads", type=int, default=1)
 parser.add_argument("--steps", type=int, default=20)
 parser.add_argument("--device", default="cpu", help="cpu, or cuda[:N]")
+parser.add_argument("--precision", choices=["f32", "bf16"], default="f32",
+                    help="bf16: the step under PyTorch's bf16 autocast (step_clock.precision)")
 args = parser.parse_args()
 
 import torch  # noqa: E402
@@ -56,7 +58,8 @@ else:
         iql_tau=0.7, beta=3.0, max_steps=1_000_000, discount=0.99, tau=5e-3,
         device=str(device))
 
-ms = ms_per_step(learner, device, (batch, state_dim, action_dim), steps, warmup=4)
+ms = ms_per_step(learner, device, (batch, state_dim, action_dim), steps, warmup=4,
+                 precision_name=args.precision)
 name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
 print(json.dumps({"anchor": f"corl-{args.method}", "torch": torch.__version__, "device": name,
-                  "threads": args.threads, "ms_per_step": ms}))
+                  "threads": args.threads, "precision": args.precision, "ms_per_step": ms}))

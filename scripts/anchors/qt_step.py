@@ -6,6 +6,7 @@ dropout 0.1, maze2d's state 4 and action 2, EMA updated every step. The official
 trains its next-state head (qtbench's is off by default).
 
     python qt_step.py --qt QT_CLONE --config a --threads 1 [--steps 10] [--device cuda:0]
+        [--precision bf16]
 
 On a GPU the models and batches live on the device and the clock waits for its queue
 (torch.cuda.synchronize) at both ends.
@@ -22,6 +23,8 @@ parser.add_argument("--config", choices=["a", "b", "paper"], default="a")
 parser.add_argument("--threads", type=int, default=1)
 parser.add_argument("--steps", type=int, default=10)
 parser.add_argument("--device", default="cpu", help="cpu, or cuda[:N]")
+parser.add_argument("--precision", choices=["f32", "bf16"], default="f32",
+                    help="bf16: the step under PyTorch's bf16 autocast (step_clock.precision)")
 args = parser.parse_args()
 sys.path.insert(0, args.qt)
 # transformers 4.27 (the official code's) refuses to import beside a tokenizers newer than 0.13,
@@ -34,6 +37,7 @@ torch.set_num_threads(args.threads)
 torch.manual_seed(0)
 from decision_transformer.models.ql_DT import Critic, DecisionTransformer  # noqa: E402
 from decision_transformer.training.ql_trainer import Trainer  # noqa: E402
+from step_clock import precision  # noqa: E402
 
 hidden, blocks, heads, context, batch = {
     "a": (128, 3, 1, 20, 64), "b": (64, 2, 1, 10, 64), "paper": (256, 4, 4, 20, 256)}[args.config]
@@ -71,14 +75,16 @@ trainer = Trainer(
     ema_decay=0.995, step_start_ema=0, update_ema_every=1, lr=3e-4, weight_decay=1e-4,
     lr_decay=True, lr_maxt=100000, grad_norm=5.0, scale=10.0, k_rewards=True, use_discount=True)
 log = {k: [] for k in ["bc_loss", "ql_loss", "actor_loss", "critic_loss", "target_q_mean"]}
-for _ in range(2):
-    trainer.train_step(None, log)
-wait()
-start = time.perf_counter()
-for _ in range(args.steps):
-    trainer.train_step(None, log)
-wait()
+with precision(args.precision, device):
+    for _ in range(2):
+        trainer.train_step(None, log)
+    wait()
+    start = time.perf_counter()
+    for _ in range(args.steps):
+        trainer.train_step(None, log)
+    wait()
 ms = (time.perf_counter() - start) * 1e3 / args.steps
 name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
 print(json.dumps({"anchor": "official-qt", "torch": torch.__version__, "config": args.config,
-                  "device": name, "threads": args.threads, "ms_per_step": ms}))
+                  "device": name, "threads": args.threads, "precision": args.precision,
+                  "ms_per_step": ms}))

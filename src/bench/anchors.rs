@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
+use qtbench_agent::precision::MatmulPrecision;
 use qtbench_agent::DeviceChoice;
 
 /// `field` of an anchor's JSON line, which `script` must have printed.
@@ -90,9 +91,15 @@ impl Anchors {
 
     /// ms per step of the reference trainer for a `bench train` config, and for CQL also
     /// PyTorch's GEMM rate (GFLOP/s) on the critics' dominant shape, measured in that run.
-    pub(crate) fn train_step(&self, config: &str, threads: usize) -> Result<(f64, Option<f64>)> {
+    pub(crate) fn train_step(
+        &self,
+        config: &str,
+        threads: usize,
+        precision: MatmulPrecision,
+    ) -> Result<(f64, Option<f64>)> {
         let t = threads.to_string();
         let device = self.train_device()?;
+        let precision = ["--precision".to_string(), precision.to_string()];
         if config == "cql" {
             let corl = self.root.join("CORL").display().to_string();
             let script = "cql_step.py";
@@ -105,6 +112,8 @@ impl Anchors {
                     t,
                     "--device".into(),
                     device.clone(),
+                    precision[0].clone(),
+                    precision[1].clone(),
                 ],
                 threads,
             )?;
@@ -125,6 +134,8 @@ impl Anchors {
                     t,
                     "--device".into(),
                     device.clone(),
+                    precision[0].clone(),
+                    precision[1].clone(),
                 ],
                 threads,
                 "ms_per_step",
@@ -143,6 +154,8 @@ impl Anchors {
                     t,
                     "--device".into(),
                     device.clone(),
+                    precision[0].clone(),
+                    precision[1].clone(),
                 ],
                 threads,
                 "ms_per_step",

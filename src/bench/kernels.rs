@@ -9,10 +9,12 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor, TensorData};
 use qtbench_agent::attention::attention_bias;
 use qtbench_agent::attention_softmax::{attention_weights, attention_weights_by_tensor_ops};
+use qtbench_agent::bf16_gemm;
 use qtbench_agent::critic::{mish, mish_by_tensor_ops};
 use qtbench_agent::dropout::DropoutRng;
 use qtbench_agent::layer_norm::{layer_norm_by_tensor_ops, LayerNorm, LayerNormConfig};
 use qtbench_agent::linear::linear;
+use qtbench_agent::precision::{set_matmul_precision, MatmulPrecision};
 
 /// Rounds of the interleaved comparison (the VMs drift within minutes; a round's ratio is its own).
 const ROUNDS: usize = 2;
@@ -192,6 +194,18 @@ pub(crate) fn bench_kernels(calls: usize, shapes: &KernelShapes) -> Result<()> {
         };
         let norm_pass = |x, fused| layer_norm_pass(&norm, x, fused);
         let linear = |x, fused| linear_pass(&mlp_in, x, fused);
+        // The fused layer with bf16 products ("fused" column) and with f32 ones.
+        let linear_at_bf16 = |x, bf16: bool| {
+            let precision = if bf16 {
+                MatmulPrecision::Bf16
+            } else {
+                MatmulPrecision::F32
+            };
+            set_matmul_precision(precision).expect("bf16 was detected");
+            let y = linear_pass(&mlp_in, x, true);
+            set_matmul_precision(MatmulPrecision::F32).expect("f32 is always there");
+            y
+        };
         let attention = |x, fused| attention_pass(x, tokens, fused);
         for (kind, tracked) in [
             ("value and slope (a trained critic)", true),
@@ -208,6 +222,10 @@ pub(crate) fn bench_kernels(calls: usize, shapes: &KernelShapes) -> Result<()> {
             compare(&label, &policy_input, tracked, &norm_pass);
             let label = format!("linear + bias, {kind} {linear_shape}");
             compare(&label, &policy_input, tracked, &linear);
+            if bf16_gemm::available() {
+                let label = format!("linear + bias at bf16 against f32, {kind} {linear_shape}");
+                compare(&label, &policy_input, tracked, &linear_at_bf16);
+            }
         }
         for (kind, tracked) in [
             ("dropout and backward (training)", true),

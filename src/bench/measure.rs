@@ -4,6 +4,7 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use anyhow::Result;
+use qtbench_agent::precision::MatmulPrecision;
 use qtbench_agent::{
     evaluate, CqlConfig, CqlTrainer, DeviceChoice, EvalConfig, IqlConfig, IqlTrainer, Method,
     QtConfig, QtTrainer, SamplerConfig, Selection, StateNormalizer, Td3BcConfig, Td3BcTrainer,
@@ -437,12 +438,39 @@ pub(crate) fn train_one(name: &str, steps: usize, device: &burn::tensor::Device)
 }
 
 /// What `bench train` measures against: glibc's allocator defaults, kernels called from outside
-/// rayon's pool, burn's tensor ops in place of the fused kernels (the last one beside the
-/// fused kernels, in every round).
+/// rayon's pool, burn's tensor ops in place of the fused kernels (beside the fused kernels, in
+/// every round), and the linear layers' precisions (each in every round).
 pub(crate) struct Baselines {
     pub malloc_defaults: bool,
     pub outside_pool: bool,
     pub compare_kernels: bool,
+    pub precisions: Vec<MatmulPrecision>,
+}
+
+/// One measurement of a round: burn's ops (f32) or the fused kernels at a precision.
+#[derive(Clone, Copy, PartialEq)]
+struct Variant {
+    reference_kernels: bool,
+    precision: MatmulPrecision,
+}
+
+/// A round's measurements in order: burn's ops first (with --compare-kernels), then the fused
+/// kernels at each precision asked for.
+fn variants(baselines: &Baselines) -> Vec<Variant> {
+    let reference = Variant {
+        reference_kernels: true,
+        precision: MatmulPrecision::F32,
+    };
+    let fused = baselines.precisions.iter().map(|&precision| Variant {
+        reference_kernels: false,
+        precision,
+    });
+    baselines
+        .compare_kernels
+        .then_some(reference)
+        .into_iter()
+        .chain(fused)
+        .collect()
 }
 
 /// One `train-one` child process's figures: ms per step, the model's and the executed FLOPs
@@ -453,7 +481,7 @@ fn measure_step(
     steps: usize,
     device: DeviceChoice,
     baselines: &Baselines,
-    reference_kernels: bool,
+    variant: Variant,
 ) -> Result<(f64, f64, f64, f64)> {
     let exe = std::env::current_exe()?;
     let steps = steps.to_string();
@@ -466,9 +494,11 @@ fn measure_step(
     if baselines.outside_pool {
         args.push("--outside-pool");
     }
-    if reference_kernels {
+    if variant.reference_kernels {
         args.push("--reference-kernels");
     }
+    let precision = variant.precision.to_string();
+    args.extend(["--precision", &precision]);
     let out = std::process::Command::new(&exe)
         .args(args)
         .env("RAYON_NUM_THREADS", threads.to_string())
@@ -504,38 +534,40 @@ pub(crate) fn bench_train(
         "{:<8} {:>7} {:>10} {:>9} {:>15} {:>9} {:>10}   same-run comparison",
         "config", "threads", "ms/step", "steps/s", "GFLOP/step", "GFLOP/s", "% of GEMM"
     );
-    // With --compare-kernels, burn's ops run first and the fused kernels right after them.
-    let variants: &[bool] = if baselines.compare_kernels {
-        &[true, false]
-    } else {
-        &[false]
-    };
+    let variants = variants(baselines);
     for name in configs {
         for &n in threads {
             for round in 1..=rounds {
-                let mut reference_ms = None;
-                for &reference in variants {
+                // The step before this one in the round, for each variant's ratio to it.
+                let mut before: Option<(Variant, f64)> = None;
+                for &variant in &variants {
                     let (ms, model, executed, peak) =
-                        measure_step(name, n, steps, device, baselines, reference)?;
-                    let mut comparison = match (reference, reference_ms) {
-                        (true, _) => format!("round {round}: burn's tensor ops"),
-                        (false, Some(theirs)) => format!(
-                            "round {round}: fused kernels, {:.2}x burn's tensor ops",
-                            theirs / ms
-                        ),
-                        (false, None) => String::new(),
+                        measure_step(name, n, steps, device, baselines, variant)?;
+                    let precision = variant.precision;
+                    let mut comparison = match before {
+                        _ if variant.reference_kernels => {
+                            format!("round {round}: burn's tensor ops")
+                        }
+                        Some((previous, theirs)) => {
+                            let against = if previous.reference_kernels {
+                                "burn's tensor ops".to_string()
+                            } else {
+                                format!("the fused step at {}", previous.precision)
+                            };
+                            format!(
+                                "round {round}: fused kernels at {precision}, {:.2}x {against}",
+                                theirs / ms
+                            )
+                        }
+                        None => format!("round {round}: fused kernels at {precision}"),
                     };
-                    if reference {
-                        reference_ms = Some(ms);
-                    }
-                    // The reference step right after ours (the fused one), on the same threads.
-                    if let (Some(anchors), false) = (anchors, reference) {
-                        let anchor = anchor_comparison(anchors, name, n, ms, executed, peak)?;
-                        comparison = if comparison.is_empty() {
-                            format!("round {round}: {anchor}")
-                        } else {
-                            format!("{comparison}; {anchor}")
-                        };
+                    before = Some((variant, ms));
+                    // The reference step right after ours (the fused one), on the same threads
+                    // and at the same precision.
+                    if let (Some(anchors), false) = (anchors, variant.reference_kernels) {
+                        let anchor =
+                            anchor_comparison(anchors, name, n, precision, (ms, executed, peak))?;
+                        comparison = format!("{comparison}; {anchor}");
                     }
                     let rate = executed / 1e9 / (ms / 1e3);
                     println!(
@@ -560,11 +592,10 @@ fn anchor_comparison(
     anchors: &Anchors,
     name: &str,
     threads: usize,
-    ms: f64,
-    executed: f64,
-    peak: f64,
+    precision: MatmulPrecision,
+    (ms, executed, peak): (f64, f64, f64),
 ) -> Result<String> {
-    let (theirs, their_gemm) = anchors.train_step(name, threads)?;
+    let (theirs, their_gemm) = anchors.train_step(name, threads, precision)?;
     let what = match name {
         "cql" => "CORL CQL",
         "td3bc" => "CORL TD3+BC",
@@ -581,8 +612,12 @@ fn anchor_comparison(
             )
         })
         .unwrap_or_default();
+    let autocast = match precision {
+        MatmulPrecision::F32 => "",
+        MatmulPrecision::Bf16 => " under bf16 autocast",
+    };
     Ok(format!(
-        "{:.2}x {what} in PyTorch on {} ({theirs:.1} ms/step, same run{kernels})",
+        "{:.2}x {what} in PyTorch{autocast} on {} ({theirs:.1} ms/step, same run{kernels})",
         theirs / ms,
         anchors.train_device()?
     ))

@@ -10,6 +10,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use qtbench_agent::precision::{set_matmul_precision, MatmulPrecision};
 use qtbench_agent::DeviceChoice;
 
 use anchors::Anchors;
@@ -90,9 +91,16 @@ pub enum What {
         #[arg(long)]
         outside_pool: bool,
         /// Measure each step twice in every round, with burn's tensor ops in place of the fused
-        /// host kernels (Mish, layer norm) and then with them, and print their ratio.
+        /// host kernels (Mish, layer norm, linear, attention weights) and then with them, and
+        /// print their ratio.
         #[arg(long)]
         compare_kernels: bool,
+        /// Precisions of the linear layers' products to measure, each in every round after the
+        /// one before it (f32, bf16: operands rounded to bf16, f32 sums, on AVX512-BF16); with
+        /// --anchors the reference step runs at the same precision (bf16: PyTorch's bf16
+        /// autocast).
+        #[arg(long, value_delimiter = ',', default_value = "f32")]
+        precision: Vec<MatmulPrecision>,
     },
     /// Cost of one evaluation (all episodes × all candidate RTGs stepped together, one batched
     /// policy and critic pass per env step) beside the same episodes evaluated one at a time,
@@ -106,7 +114,8 @@ pub enum What {
     /// same activations in this process, alternating, two rounds (the critics' Mish: its value
     /// and slope for a trained critic, its value alone for targets and inference; the policy's
     /// layer norm, its MLP's first linear layer and its attention weights, with and without
-    /// their backward passes).
+    /// their backward passes; where the CPU has AVX512-BF16, that linear layer with bf16
+    /// products against f32 ones).
     Kernels {
         /// Timed calls per measurement (after two warm-up calls).
         #[arg(long, default_value_t = 200)]
@@ -141,6 +150,8 @@ pub enum What {
         outside_pool: bool,
         #[arg(long)]
         reference_kernels: bool,
+        #[arg(long, default_value = "f32")]
+        precision: MatmulPrecision,
     },
 }
 
@@ -172,12 +183,24 @@ pub fn run(args: Args) -> Result<()> {
             malloc_defaults,
             outside_pool,
             compare_kernels,
+            precision,
         } => {
             open(args.device)?;
+            if precision.contains(&MatmulPrecision::Bf16) {
+                anyhow::ensure!(
+                    args.device.is_host(),
+                    "--precision bf16 applies to the host's linear layers; --device {} computes in f32",
+                    args.device
+                );
+                // The same check the child makes, here before any measurement.
+                set_matmul_precision(MatmulPrecision::Bf16).map_err(|e| anyhow::anyhow!(e))?;
+                set_matmul_precision(MatmulPrecision::F32).map_err(|e| anyhow::anyhow!(e))?;
+            }
             let baselines = Baselines {
                 malloc_defaults,
                 outside_pool,
                 compare_kernels,
+                precisions: precision,
             };
             bench_train(
                 steps,
@@ -215,8 +238,10 @@ pub fn run(args: Args) -> Result<()> {
             malloc_defaults,
             outside_pool,
             reference_kernels,
+            precision,
         } => {
             qtbench_agent::fused::set_fused_kernels(!reference_kernels);
+            set_matmul_precision(precision).map_err(|e| anyhow::anyhow!(e))?;
             if !malloc_defaults {
                 qtbench_agent::keep_freed_tensor_memory();
             }
