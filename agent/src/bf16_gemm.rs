@@ -22,8 +22,10 @@ const NR: usize = 32;
 /// Pairs of k packed and multiplied at a time: a tile's share of the right block (16 KiB) and
 /// of the left one (4 KiB) stay in L1, the whole right block (up to 512 columns) in L2.
 const KC: usize = 128;
-/// Rows of the left operand packed at a time (64 KiB at KC).
-const MC: usize = 128;
+/// Rows of the left operand packed at a time (128 KiB at KC): a weight gradient's xᵀ (d_in
+/// rows up to 256) is packed in one block, so x is read once; 128 made CQL's step slower in
+/// every one of four alternating runs.
+const MC: usize = 256;
 
 /// Whether this CPU runs [`gemm_bf16_into`] (AVX512-F, -BW and -BF16).
 pub fn available() -> bool {
@@ -520,8 +522,16 @@ mod tests {
         parallel: bool,
     ) -> Vec<f32> {
         let mut out = init.map_or_else(|| vec![f32::NAN; m * n], <[f32]>::to_vec);
+        // A guard after the output: the kernel's masked stores must never reach it.
+        const GUARD: f32 = 12345.0;
+        out.extend([GUARD; 64]);
         // SAFETY: every test operand's strides address its own slice.
-        unsafe { gemm_bf16_into((m, n, k), &mut out, init.is_some(), a, b, parallel) };
+        unsafe { gemm_bf16_into((m, n, k), &mut out[..m * n], init.is_some(), a, b, parallel) };
+        assert!(
+            out[m * n..].iter().all(|&v| v == GUARD),
+            "wrote past the output"
+        );
+        out.truncate(m * n);
         out
     }
 
@@ -598,8 +608,8 @@ mod tests {
             return;
         }
         let mut rng = ChaCha8Rng::seed_from_u64(11);
-        // Odd k, partial row and column blocks, a column block of one vector, and sizes past
-        // the kernel's blocks.
+        // Odd k, partial row and column tiles, a column tile of one vector, k past one packed
+        // block (2·KC), rows past one packed block (MC).
         for (m, n, k) in [
             (1, 1, 1),
             (3, 5, 7),
@@ -607,6 +617,7 @@ mod tests {
             (17, 40, 64),
             (64, 64, 257),
             (130, 3, 96),
+            (300, 40, 70),
         ] {
             let a = random(m * k, &mut rng);
             let b = random(k * n, &mut rng);
@@ -627,10 +638,12 @@ mod tests {
             let want = reference(m, n, k, lefts[0], rights[0]);
             for left in lefts {
                 for right in rights {
-                    for parallel in [false, true] {
-                        let got = product((m, n, k), Some(&c), left, right, parallel);
+                    // Onto the output's values and onto nothing (NaNs that must not be read).
+                    for (parallel, init) in [(false, Some(&c[..])), (true, Some(&c)), (false, None)]
+                    {
+                        let got = product((m, n, k), init, left, right, parallel);
                         for (idx, (&g, &w)) in got.iter().zip(&want).enumerate() {
-                            let w = w + c[idx] as f64;
+                            let w = w + init.map_or(0.0, |c| c[idx] as f64);
                             // f32 sums of exact products: k roundings of at most |sum| · 2⁻²⁴.
                             let bound = 1e-6 * (k as f64 + 1.0) * (1.0 + w.abs());
                             assert!(
