@@ -12,6 +12,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use serde::{Deserialize, Serialize};
 
+use crate::devices::DeviceChoice;
+
 /// How the host's linear layers multiply.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -29,6 +31,29 @@ impl MatmulPrecision {
             MatmulPrecision::F32 => "f32",
             MatmulPrecision::Bf16 => "bf16",
         }
+    }
+
+    /// Whether a run on `device` can multiply at this precision: bf16 needs the host and a CPU
+    /// with AVX512-BF16.
+    pub fn supported_on(self, device: DeviceChoice) -> Result<(), String> {
+        if self != MatmulPrecision::F32 && !device.is_host() {
+            return Err(format!(
+                "--precision {self} applies to the host's linear layers; --device {device} \
+                 computes in f32"
+            ));
+        }
+        self.supported_by_this_cpu()
+    }
+
+    fn supported_by_this_cpu(self) -> Result<(), String> {
+        if self == MatmulPrecision::Bf16 && !crate::bf16_gemm::available() {
+            return Err(
+                "--precision bf16 needs a CPU with AVX512-BF16 (and AVX512-F, -BW); this one \
+                 lacks it: train with --precision f32"
+                    .into(),
+            );
+        }
+        Ok(())
     }
 }
 
@@ -54,13 +79,7 @@ static BF16: AtomicBool = AtomicBool::new(false);
 
 /// Sets how this whole process's host linear layers multiply; bf16 needs AVX512-BF16.
 pub fn set_matmul_precision(precision: MatmulPrecision) -> Result<(), String> {
-    if precision == MatmulPrecision::Bf16 && !crate::bf16_gemm::available() {
-        return Err(
-            "--precision bf16 needs a CPU with AVX512-BF16 (and AVX512-F, -BW); this one \
-             lacks it: train with --precision f32"
-                .into(),
-        );
-    }
+    precision.supported_by_this_cpu()?;
     BF16.store(precision == MatmulPrecision::Bf16, Ordering::Relaxed);
     Ok(())
 }
@@ -87,5 +106,23 @@ mod tests {
         let err = "fp16".parse::<MatmulPrecision>().unwrap_err();
         assert!(err.contains("fp16") && err.contains("bf16"), "{err}");
         assert_eq!(MatmulPrecision::default(), MatmulPrecision::F32);
+    }
+
+    #[test]
+    fn bf16_is_refused_off_the_host_and_f32_runs_anywhere() {
+        let err = MatmulPrecision::Bf16
+            .supported_on(DeviceChoice::Cuda(0))
+            .unwrap_err();
+        assert!(err.contains("--device cuda:0 computes in f32"), "{err}");
+        assert_eq!(
+            MatmulPrecision::F32.supported_on(DeviceChoice::Cuda(0)),
+            Ok(())
+        );
+        let on_host = MatmulPrecision::Bf16.supported_on(DeviceChoice::Cpu);
+        assert_eq!(
+            on_host.is_ok(),
+            crate::bf16_gemm::available(),
+            "{on_host:?}"
+        );
     }
 }

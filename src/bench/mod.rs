@@ -186,15 +186,10 @@ pub fn run(args: Args) -> Result<()> {
             precision,
         } => {
             open(args.device)?;
-            if precision.contains(&MatmulPrecision::Bf16) {
-                anyhow::ensure!(
-                    args.device.is_host(),
-                    "--precision bf16 applies to the host's linear layers; --device {} computes in f32",
-                    args.device
-                );
-                // The same check the child makes, here before any measurement.
-                set_matmul_precision(MatmulPrecision::Bf16).map_err(|e| anyhow::anyhow!(e))?;
-                set_matmul_precision(MatmulPrecision::F32).map_err(|e| anyhow::anyhow!(e))?;
+            // The check each child makes, here before any measurement.
+            for p in &precision {
+                p.supported_on(args.device)
+                    .map_err(|e| anyhow::anyhow!(e))?;
             }
             let baselines = Baselines {
                 malloc_defaults,

@@ -69,13 +69,9 @@ pub fn run(args: Args) -> Result<()> {
         bail!("--eval-every, --cql-eval-every and --cql-steps must be positive");
     }
     let device = args.device.device().map_err(|e| anyhow::anyhow!(e))?;
-    if args.precision != MatmulPrecision::F32 && !args.device.is_host() {
-        bail!(
-            "--precision {} applies to the host's linear layers; --device {} computes in f32",
-            args.precision,
-            args.device
-        );
-    }
+    args.precision
+        .supported_on(args.device)
+        .map_err(|e| anyhow::anyhow!(e))?;
     set_matmul_precision(args.precision).map_err(|e| anyhow::anyhow!(e))?;
     let dataset = qtbench_datasets::load(&args.dataset)
         .with_context(|| format!("loading dataset {}", args.dataset.display()))?;
