@@ -6,6 +6,7 @@ pub mod cli;
 pub mod curves;
 mod listing;
 pub mod presets;
+mod queue;
 mod recording;
 pub mod report;
 mod runner;
@@ -74,6 +75,12 @@ pub fn dataset_dir(data: &Path, preset: &Preset, dataset: &str) -> PathBuf {
     data.join(preset.dataset_variant(dataset)).join(dataset)
 }
 
+/// Whether `train --method` runs through the cached CQL stage that CQL and QDT of one dataset
+/// and seed share.
+pub(crate) fn reads_cql_stage(method: &str) -> bool {
+    matches!(method, "cql" | "qdt")
+}
+
 /// `train`'s arguments for one run, its directories aside (RTG targets still as fractions of
 /// the expert return).
 fn run_flags(cell: &Cell, seed: u64, preset: &Preset) -> Vec<Arg> {
@@ -129,7 +136,7 @@ pub fn train_args(
         "--out".into(),
         out.display().to_string(),
     ];
-    if matches!(cell.method.as_str(), "cql" | "qdt") {
+    if reads_cql_stage(&cell.method) {
         args.extend(["--cache-dir".into(), cache.display().to_string()]);
     }
     for flag in run_flags(cell, seed, preset) {

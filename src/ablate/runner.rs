@@ -1,7 +1,7 @@
 //! Running a table: its datasets collected, each (cell, seed) trained by `train` as a user
 //! would run it, records written atomically, out-of-date ones superseded, the report written.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::HashMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -14,6 +14,7 @@ use qtbench_agent::DeviceChoice;
 use qtbench_datasets::format::write_atomic;
 
 use crate::ablate::cli::Options;
+use crate::ablate::queue::{RunQueue, StageKey, Staged};
 use crate::ablate::report::{self, RunRecord};
 use crate::ablate::{self as plan, Preset, Run, Table};
 
@@ -155,6 +156,28 @@ pub(crate) fn steps_done(log: &Path) -> Option<u64> {
     })
 }
 
+/// Tells the queue, when dropped, that the run holding this stage has ended.
+struct StageRelease<'q, T: Staged>(&'q Mutex<RunQueue<T>>, Option<StageKey>);
+
+impl<T: Staged> Drop for StageRelease<'_, T> {
+    fn drop(&mut self) {
+        if let Ok(mut queue) = self.0.lock() {
+            queue.finished(self.1.take());
+        }
+    }
+}
+
+impl Staged for Job<'_> {
+    fn stage(&self) -> Option<StageKey> {
+        let cell = &self.table.cells[self.run.cell];
+        plan::reads_cql_stage(&cell.method).then(|| (cell.dataset.clone(), self.run.seed))
+    }
+
+    fn trains_stage(&self) -> bool {
+        self.table.cells[self.run.cell].method == "cql"
+    }
+}
+
 pub(crate) struct Job<'a> {
     table: &'a Table,
     preset: &'a Preset,
@@ -245,22 +268,19 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
         }
         return Ok(());
     }
-    let jobs: VecDeque<Job> = pending
-        .into_iter()
-        .map(|run| {
-            let dataset = &table.cells[run.cell].dataset;
-            Job {
-                table,
-                preset,
-                device: args.device,
-                manifest: manifests[dataset].clone(),
-                dataset_dir: plan::dataset_dir(&args.data, preset, dataset),
-                run,
-            }
-        })
-        .collect();
-    let count = jobs.len();
-    let queue = Mutex::new(jobs);
+    let jobs = pending.into_iter().map(|run| {
+        let dataset = &table.cells[run.cell].dataset;
+        Job {
+            table,
+            preset,
+            device: args.device,
+            manifest: manifests[dataset].clone(),
+            dataset_dir: plan::dataset_dir(&args.data, preset, dataset),
+            run,
+        }
+    });
+    let queue = Mutex::new(RunQueue::new(jobs));
+    let count = queue.lock().expect("queue").len();
     let bars = MultiProgress::new();
     let overall = bars.add(ProgressBar::new(count as u64));
     overall.set_style(
@@ -305,14 +325,16 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
                     names.join(", ")
                 )
             });
-            *queue.lock().expect("queue") = waiting.into();
+            queue.lock().expect("queue").refill(waiting);
         }
         std::thread::scope(|scope| {
             for _ in 0..jobs {
                 scope.spawn(|| loop {
-                    let Some(job) = queue.lock().expect("queue").pop_front() else {
+                    let Some((job, stage)) = queue.lock().expect("queue").take() else {
                         break;
                     };
+                    // The stage counts as in training until this iteration ends, however.
+                    let _stage = StageRelease(&queue, stage);
                     let stem = job.run.stem(job.table);
                     let claim_path = runs_dir.join(format!("{stem}.claim"));
                     let claim = if blocking {
