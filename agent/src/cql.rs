@@ -13,9 +13,10 @@
 //! 5. Adam steps of α, π, Q (and α′); Polyak Q′ ← (1 − τ)Q′ + τQ
 
 use crate::field_check::{at_least, non_negative, polyak, positive, require, unit};
+use crate::fused_adam::FusedAdamConfig;
 use burn::config::Config;
 use burn::module::{Module, Param};
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -272,7 +273,7 @@ impl CqlTrainer {
         crate::device_rng::initialize_now(&critic);
         crate::device_rng::initialize_now(&actor);
         let adam = || {
-            AdamConfig::new()
+            FusedAdamConfig::new()
                 .with_epsilon(config.adam_epsilon as f32)
                 .init()
         };

@@ -13,9 +13,10 @@
 //!    deterministic one; Adam step at the cosine-annealed rate lr·½(1 + cos(π·t/T))
 
 use crate::field_check::{at_least, non_negative, polyak, positive, require, unit};
+use crate::fused_adam::FusedAdamConfig;
 use burn::config::Config;
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
@@ -226,7 +227,7 @@ impl IqlTrainer {
         crate::device_rng::initialize_now(&value);
         crate::device_rng::initialize_now(&actor);
         let adam = || {
-            AdamConfig::new()
+            FusedAdamConfig::new()
                 .with_epsilon(config.adam_epsilon as f32)
                 .init()
         };

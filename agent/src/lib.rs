@@ -21,6 +21,7 @@ pub mod dropout;
 pub mod eval;
 mod field_check;
 pub mod fused;
+pub mod fused_adam;
 pub mod gaussian_actor;
 pub mod gpt_block;
 pub mod grad_clip;

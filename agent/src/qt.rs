@@ -13,8 +13,7 @@
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::optim::decay::WeightDecayConfig;
-use burn::optim::{AdamConfig, AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -26,6 +25,7 @@ use crate::ctp::{Ctp, CtpConfig, CtpOutput};
 use crate::device_rng;
 use crate::dropout::DropoutRng;
 use crate::field_check::{at_least, non_negative, polyak, positive, require, unit};
+use crate::fused_adam::FusedAdamConfig;
 use crate::grad_clip::clip_global_norm;
 use crate::grad_sum::sum_gradients;
 use crate::sampler::{SamplerConfig, WindowBatch};
@@ -585,19 +585,11 @@ pub struct QtTrainer {
 
 /// The policy's optimiser: Adam with coupled L2 decay (official QT) or AdamW (DT).
 fn actor_optimizer(config: &QtConfig) -> ModuleOptimizer {
-    let epsilon = config.adam_epsilon as f32;
-    let decay = config.actor_weight_decay as f32;
-    if config.decoupled_weight_decay {
-        AdamWConfig::new()
-            .with_epsilon(epsilon)
-            .with_weight_decay(decay)
-            .init()
-    } else {
-        AdamConfig::new()
-            .with_epsilon(epsilon)
-            .with_weight_decay((decay > 0.0).then(|| WeightDecayConfig::new(decay)))
-            .init()
-    }
+    FusedAdamConfig::new()
+        .with_epsilon(config.adam_epsilon as f32)
+        .with_weight_decay(config.actor_weight_decay as f32)
+        .with_decoupled(config.decoupled_weight_decay)
+        .init()
 }
 
 impl QtTrainer {
@@ -617,7 +609,7 @@ impl QtTrainer {
             policy,
             critic,
             actor_optim: actor_optimizer(&config),
-            critic_optim: AdamConfig::new()
+            critic_optim: FusedAdamConfig::new()
                 .with_epsilon(config.adam_epsilon as f32)
                 .init(),
             config,

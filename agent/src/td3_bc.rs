@@ -12,9 +12,10 @@
 //!    Adam step of the actor; Polyak Q′ ← (1 − τ)Q′ + τQ, π′ ← (1 − τ)π′ + τπ
 
 use crate::field_check::{at_least, non_negative, polyak, positive, unit};
+use crate::fused_adam::FusedAdamConfig;
 use burn::config::Config;
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -209,7 +210,7 @@ impl Td3BcTrainer {
         crate::device_rng::initialize_now(&actor);
         crate::device_rng::initialize_now(&critic);
         let adam = || {
-            AdamConfig::new()
+            FusedAdamConfig::new()
                 .with_epsilon(config.adam_epsilon as f32)
                 .init()
         };
