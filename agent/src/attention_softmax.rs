@@ -193,15 +193,18 @@ fn forward(scores: &FlexTensor, bias: &FlexTensor, keep: &FlexTensor, scale: f32
         .par_chunks_mut(ROWS_PER_TASK * n)
         .enumerate()
         .for_each(|(task, out)| {
-            with_avx2(|| {
-                for (r, out) in out.chunks_mut(n).enumerate() {
-                    let row = task * ROWS_PER_TASK + r;
-                    // Row (b, head, i) reads mask row (b, 0, i).
-                    let (b, i) = (row / (h * m), row % m);
-                    let mask = &bias[(b * m + i) * n..(b * m + i + 1) * n];
-                    softmax_row(&scores[row * n..(row + 1) * n], mask, scale, out);
-                }
-            })
+            with_avx2(
+                #[inline(always)]
+                || {
+                    for (r, out) in out.chunks_mut(n).enumerate() {
+                        let row = task * ROWS_PER_TASK + r;
+                        // Row (b, head, i) reads mask row (b, 0, i).
+                        let (b, i) = (row / (h * m), row % m);
+                        let mask = &bias[(b * m + i) * n..(b * m + i + 1) * n];
+                        softmax_row(&scores[row * n..(row + 1) * n], mask, scale, out);
+                    }
+                },
+            )
         });
     let softmax = flex_tensor(softmax, shape.clone());
     // Without dropout the weights are the softmax itself: one buffer, shared.
@@ -250,18 +253,21 @@ fn backward(output_grad: &FlexTensor, softmax: &FlexTensor, keep: &FlexTensor) -
     d.par_chunks_mut(ROWS_PER_TASK * n)
         .enumerate()
         .for_each(|(task, out)| {
-            with_avx2(|| {
-                let start = task * ROWS_PER_TASK * n;
-                for (r, out) in out.chunks_mut(n).enumerate() {
-                    let at = start + r * n;
-                    let (g, y) = (&g[at..at + n], &y[at..at + n]);
-                    if keep.is_empty() {
-                        logit_grad_row(g, y, None, out);
-                    } else {
-                        logit_grad_row(g, y, Some(&keep[at..at + n]), out);
+            with_avx2(
+                #[inline(always)]
+                || {
+                    let start = task * ROWS_PER_TASK * n;
+                    for (r, out) in out.chunks_mut(n).enumerate() {
+                        let at = start + r * n;
+                        let (g, y) = (&g[at..at + n], &y[at..at + n]);
+                        if keep.is_empty() {
+                            logit_grad_row(g, y, None, out);
+                        } else {
+                            logit_grad_row(g, y, Some(&keep[at..at + n]), out);
+                        }
                     }
-                }
-            })
+                },
+            )
         });
     d
 }

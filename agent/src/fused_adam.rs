@@ -146,13 +146,20 @@ fn update<const D: usize>(
         // burn's AdamW: m̂ = m₁/(1 − β₁ᵗ), v̂ = m₂/(1 − β₂ᵗ), θ(1 − lr·λ) − lr·m̂/(√v̂ + ε).
         let (correction_1, correction_2) = (1.0 - beta_1.powi(t), 1.0 - beta_2.powi(t));
         let decay_rate = lr * weight_decay as f64;
-        let keep = (1.0 - decay_rate) as f32;
+        // burn skips the decay at a rate of 0; θ·1 is θ exactly, so the loop need not branch.
+        let keep = if decay_rate == 0.0 {
+            1.0
+        } else {
+            (1.0 - decay_rate) as f32
+        };
         let step = |p: f32, m1: f32, m2: f32| {
             let delta = (m1 / correction_1) / ((m2 / correction_2).sqrt() + epsilon);
-            let decayed = if decay_rate == 0.0 { p } else { p * keep };
-            decayed - delta * lr32
+            p * keep - delta * lr32
         };
-        with_avx2(|| each(slices, (beta_1, beta_2), factors, fresh, |_, g| g, step));
+        with_avx2(
+            #[inline(always)]
+            || each(slices, (beta_1, beta_2), factors, fresh, |_, g| g, step),
+        );
     } else {
         // burn's Adam: g + λθ, then m₁·(√(1 − β₂ᵗ)/(1 − β₁ᵗ)) / (√m₂ + ε·√(1 − β₂ᵗ)).
         let correction_2_sqrt = (1.0 - beta_2.powi(t)).sqrt();
@@ -162,9 +169,15 @@ fn update<const D: usize>(
             |p: f32, m1: f32, m2: f32| p - ((m1 * combined) / (m2.sqrt() + scaled_epsilon)) * lr32;
         if weight_decay > 0.0 {
             let l2 = |p: f32, g: f32| p * weight_decay + g;
-            with_avx2(|| each(slices, (beta_1, beta_2), factors, fresh, l2, step));
+            with_avx2(
+                #[inline(always)]
+                || each(slices, (beta_1, beta_2), factors, fresh, l2, step),
+            );
         } else {
-            with_avx2(|| each(slices, (beta_1, beta_2), factors, fresh, |_, g| g, step));
+            with_avx2(
+                #[inline(always)]
+                || each(slices, (beta_1, beta_2), factors, fresh, |_, g| g, step),
+            );
         }
     }
     let tensor = |v: Vec<f32>| Tensor::<D>::from_data(TensorData::new(v, shape.clone()), &device);

@@ -232,7 +232,10 @@ fn forward(x: &FlexTensor, gamma: &FlexTensor, beta: &FlexTensor, epsilon: f32) 
                 beta: &beta,
                 epsilon,
             };
-            with_avx2(|| rows.normalize(inp, out, norm, inv))
+            with_avx2(
+                #[inline(always)]
+                || rows.normalize(inp, out, norm, inv),
+            )
         });
     ForwardPass {
         output: flex_tensor(output, shape.clone()),
@@ -318,7 +321,12 @@ fn backward(
         .zip(dy.par_chunks(block))
         .zip(xhat.par_chunks(block))
         .zip(inverse_std.par_chunks(ROWS_PER_TASK))
-        .map(|(((dx, dy), xhat), inv)| with_avx2(|| backward_rows(&gamma, dy, xhat, inv, dx)))
+        .map(|(((dx, dy), xhat), inv)| {
+            with_avx2(
+                #[inline(always)]
+                || backward_rows(&gamma, dy, xhat, inv, dx),
+            )
+        })
         .collect();
     let mut dgamma = vec![0.0f32; d];
     let mut dbeta = vec![0.0f32; d];
