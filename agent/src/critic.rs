@@ -1,7 +1,7 @@
 //! Twin Q(s, a) critics: MLPs on (normalised state, action), Mish as in the QT code or ReLU
 //! with orthogonal initialisation as in CORL's CQL.
 
-use crate::linear::{linear, linear_relu};
+use crate::linear::linear;
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Initializer, Linear, LinearConfig};
@@ -61,13 +61,14 @@ impl QNetwork {
         let mut x = Tensor::cat(vec![states, actions], 1);
         let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {
-            x = if i == last {
-                linear(layer, x)
-            } else if self.relu {
-                linear_relu(layer, x)
-            } else {
-                mish(linear(layer, x))
-            };
+            x = linear(layer, x);
+            if i < last {
+                x = if self.relu {
+                    burn::tensor::activation::relu(x)
+                } else {
+                    mish(x)
+                };
+            }
         }
         x
     }

@@ -4,12 +4,13 @@
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::Linear;
+use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 use crate::attention::{gpt2_linear, CausalSelfAttention, CausalSelfAttentionConfig};
 use crate::dropout::{maybe_dropout, DropoutRng};
 use crate::layer_norm::{LayerNorm, LayerNormConfig};
-use crate::linear::{linear, linear_relu};
+use crate::linear::linear;
 
 #[derive(Config, Debug, PartialEq)]
 pub struct GptBlockConfig {
@@ -87,7 +88,8 @@ impl GptBlock {
             self.attn
                 .forward_queries(select(normed.clone()), normed, bias, rng.as_deref_mut(), p);
         let x = select(x) + maybe_dropout(attended, rng.as_deref_mut(), p);
-        let hidden = linear_relu(&self.mlp_in, self.mlp_norm.forward(x.clone()));
+        let hidden = linear(&self.mlp_in, self.mlp_norm.forward(x.clone()));
+        let hidden = relu(hidden);
         let x2 = linear(&self.mlp_out, hidden);
         x + maybe_dropout(x2, rng, p)
     }

@@ -9,8 +9,6 @@
 //! `--precision bf16` ([`crate::precision`]) all three products round their operands to bf16
 //! ([`crate::bf16_gemm`]). Elsewhere it is burn's `Linear::forward`.
 
-use std::borrow::Cow;
-
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -18,7 +16,6 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::{backend_extension, tensor::FloatTensor, Autodiff, Backend, Dispatch, Flex};
 use burn::nn::Linear;
-use burn::tensor::activation::relu;
 use burn::tensor::{DType, Device, Shape, Tensor};
 
 use crate::bf16_gemm::gemm_bf16_into;
@@ -43,27 +40,7 @@ pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
     ))
 }
 
-/// ReLU(`layer` applied to `x [..., d_in]`): on the host one operation, the ReLU applied to the
-/// output in place and its mask applied to the gradient inside the layer's backward, with the
-/// bits of burn's `relu` after [`linear`].
-pub fn linear_relu<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
-    let Some(bias) = layer.bias.as_ref() else {
-        return relu(layer.forward(x));
-    };
-    if !(crate::fused::fused_kernels()
-        && x.dtype() == DType::F32
-        && x.device().inner() == Device::flex())
-    {
-        return relu(linear(layer, x));
-    }
-    Tensor::from_dispatch(<Dispatch as LinearOps>::fused_linear_relu(
-        x.into_dispatch(),
-        layer.weight.val().into_dispatch(),
-        bias.val().into_dispatch(),
-    ))
-}
-
-/// x·W + b, and ReLU(x·W + b), as operations of burn-flex and of its autodiff decorator.
+/// x·W + b as one operation of burn-flex and of its autodiff decorator.
 #[backend_extension(Flex, Autodiff)]
 pub trait LinearOps: Backend {
     /// `x [..., d_in]` times `weight [d_in, d_out]` plus `bias [d_out]`.
@@ -72,45 +49,22 @@ pub trait LinearOps: Backend {
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
     ) -> FloatTensor<Self>;
-
-    /// [`LinearOps::fused_linear`] through a ReLU.
-    fn fused_linear_relu(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        bias: FloatTensor<Self>,
-    ) -> FloatTensor<Self>;
 }
 
 impl LinearOps for Flex {
     fn fused_linear(x: FlexTensor, weight: FlexTensor, bias: FlexTensor) -> FlexTensor {
-        forward(&x, &weight, &bias, false)
-    }
-
-    fn fused_linear_relu(x: FlexTensor, weight: FlexTensor, bias: FlexTensor) -> FlexTensor {
-        forward(&x, &weight, &bias, true)
-    }
-}
-
-/// burn-flex's ReLU of one value: NaN stays NaN, everything not above 0 becomes +0.
-#[inline(always)]
-fn relu_value(x: f32) -> f32 {
-    if x.is_nan() || x > 0.0 {
-        x
-    } else {
-        0.0
+        forward(&x, &weight, &bias)
     }
 }
 
 #[derive(Debug)]
 struct LinearBackward;
 
-/// What backward needs: x for W's gradient, W for x's, each only when the other is tracked,
-/// and after a ReLU its output, whose zeros mask the gradient.
+/// What backward needs: x for W's gradient, W for x's, each only when the other is tracked.
 #[derive(Clone, Debug)]
 struct SavedForBackward {
     x: Option<FlexTensor>,
     weight: Option<FlexTensor>,
-    relu_output: Option<FlexTensor>,
 }
 
 impl Backward<Flex, 3> for LinearBackward {
@@ -120,22 +74,7 @@ impl Backward<Flex, 3> for LinearBackward {
         let [node_x, node_weight, node_bias] = ops.parents;
         let output_grad = grads.consume::<Flex>(&ops.node);
         let d_out = last_dim(&output_grad);
-        let mut dy_values = f32_values(&output_grad);
-        if let Some(output) = &ops.state.relu_output {
-            // burn-flex's relu_backward: the gradient where the output is above 0 or NaN.
-            let output = f32_values(output);
-            let masked: Vec<f32> = with_avx2(
-                #[inline(always)]
-                || {
-                    dy_values
-                        .iter()
-                        .zip(output.iter())
-                        .map(|(&g, &y)| if y.is_nan() || y > 0.0 { g } else { 0.0 })
-                        .collect()
-                },
-            );
-            dy_values = Cow::Owned(masked);
-        }
+        let dy_values = f32_values(&output_grad);
         let rows = dy_values.len() / d_out;
         if let Some(node) = node_x {
             let weight = ops.state.weight.as_ref().expect("saved when x is tracked");
@@ -191,48 +130,29 @@ impl<C: CheckpointStrategy> LinearOps for Autodiff<Flex, C> {
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
     ) -> FloatTensor<Self> {
-        tracked_linear::<C>(x, weight, bias, false)
-    }
-
-    fn fused_linear_relu(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        bias: FloatTensor<Self>,
-    ) -> FloatTensor<Self> {
-        tracked_linear::<C>(x, weight, bias, true)
-    }
-}
-
-/// The layer (through a ReLU with `relu`) as one node of the autodiff graph.
-fn tracked_linear<C: CheckpointStrategy>(
-    x: FloatTensor<Autodiff<Flex, C>>,
-    weight: FloatTensor<Autodiff<Flex, C>>,
-    bias: FloatTensor<Autodiff<Flex, C>>,
-    relu: bool,
-) -> FloatTensor<Autodiff<Flex, C>> {
-    let (x_tracked, weight_tracked) = (x.is_tracked(), weight.is_tracked());
-    let (x, x_node) = x.into_parts();
-    let (weight, weight_node) = weight.into_parts();
-    let (bias, bias_node) = bias.into_parts();
-    match LinearBackward
-        .prepare::<C>([x_node, weight_node, bias_node])
-        .compute_bound()
-        .stateful()
-    {
-        OpsKind::Tracked(prep) => {
-            let output = forward(&x, &weight, &bias, relu);
-            let saved = SavedForBackward {
-                x: weight_tracked.then_some(x),
-                weight: x_tracked.then_some(weight),
-                relu_output: relu.then(|| output.clone()),
-            };
-            prep.finish(saved, output)
+        let (x_tracked, weight_tracked) = (x.is_tracked(), weight.is_tracked());
+        let (x, x_node) = x.into_parts();
+        let (weight, weight_node) = weight.into_parts();
+        let (bias, bias_node) = bias.into_parts();
+        match LinearBackward
+            .prepare::<C>([x_node, weight_node, bias_node])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let output = forward(&x, &weight, &bias);
+                let saved = SavedForBackward {
+                    x: weight_tracked.then_some(x),
+                    weight: x_tracked.then_some(weight),
+                };
+                prep.finish(saved, output)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(forward(&x, &weight, &bias)),
         }
-        OpsKind::UnTracked(prep) => prep.finish(forward(&x, &weight, &bias, relu)),
     }
 }
 
-fn forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, relu: bool) -> FlexTensor {
+fn forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> FlexTensor {
     let w_shape = weight.layout().shape();
     let (d_in, d_out) = (w_shape[0], w_shape[1]);
     assert_eq!(
@@ -261,12 +181,6 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor, relu: bool) -
                 (&f32_values(weight), d_out, 1),
             );
         }
-    }
-    if relu {
-        with_avx2(
-            #[inline(always)]
-            || output.iter_mut().for_each(|y| *y = relu_value(*y)),
-        );
     }
     let mut shape = x.layout().shape().clone();
     let last = shape.num_dims() - 1;
@@ -532,94 +446,5 @@ mod tests {
             );
         }
         assert!(column_sums(&[], 0).is_empty());
-    }
-
-    /// y = ReLU(layer(x)) fused and as burn's `relu` after [`linear`]: y, dx, dW, db as bits.
-    fn relu_both_ways(
-        layer: &Linear,
-        x: Tensor<2>,
-        weights: Tensor<2>,
-    ) -> [(Vec<u32>, Vec<u32>); 4] {
-        let run = |fused: bool| {
-            let x = x.clone().require_grad();
-            let y = if fused {
-                linear_relu(layer, x.clone())
-            } else {
-                relu(linear(layer, x.clone()))
-            };
-            let grads = (y.clone() * weights.clone()).sum().backward();
-            let bits = |t: Tensor<2>| values(t).iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-            [
-                bits(y),
-                bits(x.grad(&grads).unwrap()),
-                bits(layer.weight.val().grad(&grads).unwrap()),
-                values(layer.bias.as_ref().unwrap().val().grad(&grads).unwrap())
-                    .iter()
-                    .map(|v| v.to_bits())
-                    .collect(),
-            ]
-        };
-        let (fused, reference) = (run(true), run(false));
-        let mut pairs = fused.into_iter().zip(reference);
-        std::array::from_fn(|_| pairs.next().unwrap())
-    }
-
-    #[test]
-    fn linear_relu_gives_burns_relu_after_the_layer_bit_for_bit() {
-        let device = Device::flex().autodiff();
-        for (rows, d_in, d_out) in [(3, 5, 7), (1984, 64, 64), (400, 200, 100)] {
-            let mut layer = LinearConfig::new(d_in, d_out).init(&device);
-            // Half the bias 0, so that the zero rows of x below give pre-activations of exactly
-            // 0 (+0, and −0 from a −0 row): ReLU's kink, where the gradient must be 0.
-            let bias: Vec<f32> = (0..d_out)
-                .map(|j| {
-                    if j % 2 == 0 {
-                        0.0
-                    } else {
-                        (j as f32 * 0.37).sin()
-                    }
-                })
-                .collect();
-            layer.bias = Some(Param::from_tensor(Tensor::from_data(
-                TensorData::new(bias, [d_out]),
-                &device,
-            )));
-            let mut x: Vec<f32> = (0..rows * d_in)
-                .map(|i| ((i * 7919) % 2003) as f32 / 1001.0 - 1.0)
-                .collect();
-            x[..d_in].fill(0.0);
-            if rows > 1 {
-                x[d_in..2 * d_in].fill(-0.0);
-            }
-            // A NaN input: its row's outputs stay NaN (not 0) and keep their gradient.
-            x[2 * d_in] = f32::NAN;
-            let x = Tensor::<2>::from_data(TensorData::new(x, [rows, d_in]), &device);
-            let w: Vec<f32> = (0..rows * d_out).map(|i| ((i % 11) as f32) - 5.0).collect();
-            let w = Tensor::<2>::from_data(TensorData::new(w, [rows, d_out]), &device);
-            for (part, (fused, reference)) in ["y", "dx", "dW", "db"]
-                .iter()
-                .zip(relu_both_ways(&layer, x, w))
-            {
-                assert_eq!(fused, reference, "{rows}×{d_in}→{d_out}: {part}");
-            }
-        }
-    }
-
-    #[test]
-    fn linear_relu_zeroes_the_negative_side_and_its_gradient() {
-        // x = (1, −1), W = I, b = 0: y = (1, 0); d(Σ y)/dx = (1, 0).
-        let device = Device::flex().autodiff();
-        let mut layer = LinearConfig::new(2, 2).init(&device);
-        layer.weight = Param::from_tensor(Tensor::from_data(
-            TensorData::new(vec![1.0f32, 0.0, 0.0, 1.0], [2, 2]),
-            &device,
-        ));
-        layer.bias = Some(Param::from_tensor(Tensor::zeros([2], &device)));
-        let x = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, -1.0], [1, 2]), &device)
-            .require_grad();
-        let y = linear_relu(&layer, x.clone());
-        assert_eq!(values(y.clone()), vec![1.0, 0.0]);
-        let grads = y.sum().backward();
-        assert_eq!(values(x.grad(&grads).unwrap()), vec![1.0, 0.0]);
     }
 }

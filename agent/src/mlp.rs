@@ -1,10 +1,11 @@
 //! A ReLU multi-layer perceptron with PyTorch's default initialisation: the trunk of CORL's
 //! TD3+BC and IQL actors and of IQL's value network.
 
-use crate::linear::{linear, linear_relu};
+use crate::linear::linear;
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 #[derive(Config, Debug, PartialEq)]
@@ -41,10 +42,11 @@ impl Mlp {
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let last = self.layers.len() - 1;
         self.layers.iter().enumerate().fold(x, |x, (i, layer)| {
+            let x = linear(layer, x);
             if i < last {
-                linear_relu(layer, x)
+                relu(x)
             } else {
-                linear(layer, x)
+                x
             }
         })
     }

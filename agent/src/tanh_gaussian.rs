@@ -8,7 +8,7 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::critic::linear_with;
-use crate::linear::{linear, linear_relu};
+use crate::linear::linear;
 
 /// Shape of the actor. Defaults are CORL's: 3 hidden layers of 256 with ReLU, log σ clamped
 /// to [−20, 2], PyTorch's default initialisation with the output layer Xavier-uniform at gain
@@ -95,11 +95,10 @@ impl TanhGaussianActor {
         let mut x = states;
         let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {
-            x = if i < last {
-                linear_relu(layer, x)
-            } else {
-                linear(layer, x)
-            };
+            x = linear(layer, x);
+            if i < last {
+                x = relu(x);
+            }
         }
         let n = x.dims()[0];
         let a = self.action_dim;
