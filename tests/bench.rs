@@ -144,6 +144,7 @@ fn kernels_prints_both_sides_of_every_fused_kernel_twice() {
         "linear + bias, forward (targets, inference) [12 × 5 → 20]",
         "attention weights, dropout and backward (training) [3 × 4 × 4]",
         "attention weights, forward (targets, inference) [3 × 4 × 4]",
+        "Adam, one step of a 3 × 8 critic (209 parameters)",
     ] {
         let rows: Vec<&str> = text.lines().filter(|l| l.contains(kernel)).collect();
         assert_eq!(rows.len(), 2, "{kernel}: one row per round\n{text}");
