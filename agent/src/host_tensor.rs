@@ -35,8 +35,8 @@ pub(crate) fn last_dim(tensor: &FlexTensor) -> usize {
 /// Runs `work` compiled for AVX2 where the CPU has it. The kernels never fuse a multiply and an
 /// add and keep fixed partial sums, so both paths round alike. `work` must be an
 /// `#[inline(always)]` closure over `#[inline(always)]` code: a closure the compiler keeps apart
-/// is compiled for the baseline CPU, and this would only call it (as the layer norm's forward
-/// and the bias gradient once were).
+/// is compiled for the baseline CPU, and this would only jump to it (as it did for the layer
+/// norm and the attention weights before their closures were marked).
 #[inline(always)]
 pub(crate) fn with_avx2<R>(work: impl FnOnce() -> R) -> R {
     #[cfg(target_arch = "x86_64")]
