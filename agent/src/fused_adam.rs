@@ -40,15 +40,9 @@ pub struct FusedAdamConfig {
 impl FusedAdamConfig {
     /// The optimiser for a whole module, as burn's `AdamConfig::init` / `AdamWConfig::init`.
     pub fn init(&self) -> ModuleOptimizer {
-        let rule = Rule {
-            beta_1: self.beta_1,
-            beta_2: self.beta_2,
-            epsilon: self.epsilon,
-            weight_decay: self.weight_decay,
-        };
         if self.decoupled {
-            ModuleOptimizer::from(FusedAdamW {
-                rule,
+            ModuleOptimizer::from(Fused {
+                config: self.clone(),
                 reference: AdamWConfig::new()
                     .with_beta_1(self.beta_1)
                     .with_beta_2(self.beta_2)
@@ -57,8 +51,8 @@ impl FusedAdamConfig {
                     .build(),
             })
         } else {
-            ModuleOptimizer::from(FusedAdam {
-                rule,
+            ModuleOptimizer::from(Fused {
+                config: self.clone(),
                 reference: AdamConfig::new()
                     .with_beta_1(self.beta_1)
                     .with_beta_2(self.beta_2)
@@ -73,27 +67,59 @@ impl FusedAdamConfig {
     }
 }
 
-/// The scalars of the update.
-#[derive(Clone, Copy, Debug)]
-struct Rule {
-    beta_1: f32,
-    beta_2: f32,
-    epsilon: f32,
-    weight_decay: f32,
+/// The fused update on the host, burn's optimiser `R` (`Adam` or `AdamW`, the same rule)
+/// elsewhere; the state is `R`'s.
+#[derive(Clone)]
+struct Fused<R> {
+    config: FusedAdamConfig,
+    reference: R,
 }
 
-/// Adam on the host in one pass, burn's `Adam` elsewhere.
-#[derive(Clone)]
-struct FusedAdam {
-    rule: Rule,
-    reference: Adam,
+/// burn's optimiser a [`Fused`] one stands in for: how its state holds the moments.
+trait Reference: Optimizer {
+    fn momentum<const D: usize>(state: Self::State<D>) -> AdaptiveMomentumState<D>;
+    fn state<const D: usize>(momentum: AdaptiveMomentumState<D>) -> Self::State<D>;
 }
 
-/// AdamW on the host in one pass, burn's `AdamW` elsewhere.
-#[derive(Clone)]
-struct FusedAdamW {
-    rule: Rule,
-    reference: AdamW,
+impl Reference for Adam {
+    fn momentum<const D: usize>(state: AdamState<D>) -> AdaptiveMomentumState<D> {
+        state.momentum
+    }
+    fn state<const D: usize>(momentum: AdaptiveMomentumState<D>) -> AdamState<D> {
+        AdamState::new(momentum)
+    }
+}
+
+impl Reference for AdamW {
+    fn momentum<const D: usize>(state: AdamWState<D>) -> AdaptiveMomentumState<D> {
+        state.momentum
+    }
+    fn state<const D: usize>(momentum: AdaptiveMomentumState<D>) -> AdamWState<D> {
+        AdamWState { momentum }
+    }
+}
+
+impl<R: Reference> Optimizer for Fused<R> {
+    type State<const D: usize> = R::State<D>;
+
+    fn step<const D: usize>(
+        &self,
+        lr: LearningRate,
+        tensor: Tensor<D>,
+        grad: Tensor<D>,
+        state: Option<Self::State<D>>,
+    ) -> (Tensor<D>, Option<Self::State<D>>) {
+        if !on_host(&tensor) {
+            return self.reference.step(lr, tensor, grad, state);
+        }
+        let momentum = state.map(R::momentum);
+        let (tensor, momentum) = update(&self.config, lr, tensor, grad, momentum);
+        (tensor, Some(R::state(momentum)))
+    }
+
+    fn to_device<const D: usize>(state: Self::State<D>, device: &Device) -> Self::State<D> {
+        R::to_device(state, device)
+    }
 }
 
 /// Whether the fused loop takes this parameter.
@@ -112,8 +138,7 @@ fn values<const D: usize>(tensor: Tensor<D>) -> Vec<f32> {
 
 /// One parameter's update in one pass: the new parameter and moments, and the step count.
 fn update<const D: usize>(
-    rule: Rule,
-    decoupled: bool,
+    config: &FusedAdamConfig,
     lr: LearningRate,
     tensor: Tensor<D>,
     grad: Tensor<D>,
@@ -131,12 +156,13 @@ fn update<const D: usize>(
         ),
         None => (1, vec![0.0; param.len()], vec![0.0; param.len()], true),
     };
-    let Rule {
+    let FusedAdamConfig {
         beta_1,
         beta_2,
         epsilon,
         weight_decay,
-    } = rule;
+        decoupled,
+    } = *config;
     // Each line is one of burn's tensor operations, in its order and f32 rounding.
     let factors = (1.0 - beta_1, 1.0 - beta_2);
     let t = time as i32;
@@ -216,52 +242,6 @@ fn each(
             *m2 = *m2 * beta_2 + (g * g) * factor_2;
             *p = step(*p, *m1, *m2);
         }
-    }
-}
-
-impl Optimizer for FusedAdam {
-    type State<const D: usize> = AdamState<D>;
-
-    fn step<const D: usize>(
-        &self,
-        lr: LearningRate,
-        tensor: Tensor<D>,
-        grad: Tensor<D>,
-        state: Option<Self::State<D>>,
-    ) -> (Tensor<D>, Option<Self::State<D>>) {
-        if !on_host(&tensor) {
-            return self.reference.step(lr, tensor, grad, state);
-        }
-        let momentum = state.map(|state| state.momentum);
-        let (tensor, momentum) = update(self.rule, false, lr, tensor, grad, momentum);
-        (tensor, Some(AdamState::new(momentum)))
-    }
-
-    fn to_device<const D: usize>(state: Self::State<D>, device: &Device) -> Self::State<D> {
-        Adam::to_device(state, device)
-    }
-}
-
-impl Optimizer for FusedAdamW {
-    type State<const D: usize> = AdamWState<D>;
-
-    fn step<const D: usize>(
-        &self,
-        lr: LearningRate,
-        tensor: Tensor<D>,
-        grad: Tensor<D>,
-        state: Option<Self::State<D>>,
-    ) -> (Tensor<D>, Option<Self::State<D>>) {
-        if !on_host(&tensor) {
-            return self.reference.step(lr, tensor, grad, state);
-        }
-        let momentum = state.map(|state| state.momentum);
-        let (tensor, momentum) = update(self.rule, true, lr, tensor, grad, momentum);
-        (tensor, Some(AdamWState { momentum }))
-    }
-
-    fn to_device<const D: usize>(state: Self::State<D>, device: &Device) -> Self::State<D> {
-        AdamW::to_device(state, device)
     }
 }
 
