@@ -17,6 +17,7 @@ use qtbench_agent::dropout::DropoutRng;
 use qtbench_agent::fused_adam::FusedAdamConfig;
 use qtbench_agent::layer_norm::{layer_norm_by_tensor_ops, LayerNorm, LayerNormConfig};
 use qtbench_agent::linear::linear;
+use qtbench_agent::mlp::{Mlp, MlpConfig};
 use qtbench_agent::precision::{set_matmul_precision, MatmulPrecision};
 
 /// Rounds of the interleaved comparison (the VMs drift within minutes; a round's ratio is its own).
@@ -49,60 +50,37 @@ fn ms_per_call(
     start.elapsed().as_secs_f64() * 1e3 / calls as f64
 }
 
-/// A critic's layers for the Adam measurement: state and action in, three hidden layers of
-/// `width`, one value out.
-#[derive(Module, Debug)]
-struct AdamCritic {
-    layers: Vec<Linear>,
+/// A critic-shaped MLP for the Adam measurement: state and action (6) in, three hidden layers
+/// of `width`, one value out.
+fn adam_critic(width: usize) -> Mlp {
+    MlpConfig::new(6, 1)
+        .with_hidden(width)
+        .with_hidden_layers(3)
+        .init(&Device::flex().autodiff())
 }
 
-impl AdamCritic {
-    fn new(width: usize, device: &Device) -> Self {
-        let widths = [6, width, width, width, 1];
-        Self {
-            layers: widths
-                .windows(2)
-                .map(|w| LinearConfig::new(w[0], w[1]).init(device))
-                .collect(),
-        }
-    }
-
-    fn parameters(&self) -> usize {
-        self.layers
-            .iter()
-            .map(|l| {
-                l.weight.val().shape().num_elements()
-                    + l.bias.as_ref().map_or(0, |b| b.val().dims()[0])
-            })
-            .sum()
-    }
-}
-
-/// Milliseconds per Adam step over every parameter of `critic` (only the step is timed; each
-/// step's gradients come from a fresh backward pass), by qtbench's fused Adam or burn's.
-fn adam_ms(calls: usize, critic: AdamCritic, fused: bool) -> (f64, AdamCritic) {
-    let device = Device::flex().autodiff();
+/// Milliseconds per Adam step over every parameter of a fresh [`adam_critic`] (only the step is
+/// timed; each step's gradients come from a fresh backward pass), by qtbench's fused Adam or
+/// burn's.
+fn adam_ms(calls: usize, width: usize, fused: bool) -> f64 {
     let mut optimiser = if fused {
         FusedAdamConfig::new().init()
     } else {
         AdamConfig::new().init()
     };
-    let x = Tensor::<2>::ones([64, 6], &device);
-    let mut critic = critic;
+    let mut critic = adam_critic(width);
+    let x = Tensor::<2>::ones([64, 6], &Device::flex().autodiff());
     let mut elapsed = 0.0;
     for call in 0..calls + 2 {
-        let y = critic
-            .layers
-            .iter()
-            .fold(x.clone(), |y, layer| layer.forward(y));
-        let grads = GradientsParams::from_grads(y.sum().backward(), &critic);
+        let grads =
+            GradientsParams::from_grads(critic.forward(x.clone()).sum().backward(), &critic);
         let start = Instant::now();
         critic = optimiser.step(1e-3, critic, grads);
         if call >= 2 {
             elapsed += start.elapsed().as_secs_f64();
         }
     }
-    (elapsed * 1e3 / calls as f64, critic)
+    elapsed * 1e3 / calls as f64
 }
 
 /// The activations' sizes: the critics' `[rows × cols]` (Mish), the policy's
@@ -235,14 +213,9 @@ pub(crate) fn bench_kernels(calls: usize, shapes: &KernelShapes) -> Result<()> {
     let policy = format!("[{policy_rows} × {policy_width}]");
     let linear_shape = format!("[{policy_rows} × {policy_width} → {}]", 4 * policy_width);
     let attention_shape = format!("[{} × {tokens} × {tokens}]", policy_rows / tokens);
-    let flex = Device::flex().autodiff();
-    let mut adam_critics = (
-        Some(AdamCritic::new(cols, &flex)),
-        Some(AdamCritic::new(cols, &flex)),
-    );
     let adam_label = format!(
         "Adam, one step of a 3 × {cols} critic ({} parameters)",
-        adam_critics.0.as_ref().expect("made").parameters()
+        adam_critic(cols).num_params()
     );
     for round in 1..=ROUNDS {
         let compare = |label: &str,
@@ -302,11 +275,12 @@ pub(crate) fn bench_kernels(calls: usize, shapes: &KernelShapes) -> Result<()> {
             let label = format!("attention weights, {kind} {attention_shape}");
             compare(&label, &attention_input, tracked, &attention);
         }
-        let (fused, critic) = adam_ms(calls, adam_critics.0.take().expect("kept"), true);
-        adam_critics.0 = Some(critic);
-        let (ops, critic) = adam_ms(calls, adam_critics.1.take().expect("kept"), false);
-        adam_critics.1 = Some(critic);
-        report(&adam_label, fused, ops, round);
+        report(
+            &adam_label,
+            adam_ms(calls, cols, true),
+            adam_ms(calls, cols, false),
+            round,
+        );
     }
     Ok(())
 }
