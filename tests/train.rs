@@ -281,7 +281,9 @@ struct MarkovianRun {
 
 /// Trains `method` through `train` on the QT test's dense umaze at CORL's batch (256) on the
 /// small preset's 2×64 networks, 20k steps evaluated every 10k, and checks what every such
-/// method owes: a last score clearly above the random policy (10 and two standard errors),
+/// method owes: a last score clearly above the random policy (10 and two standard errors, over
+/// 50 episodes: over 10, TD3+BC's 34.6 ± 17.8 on a CPU whose products round differently fell
+/// short of two standard errors; 22.7 ± 6.7 over 50),
 /// its log's training lines carrying `fields`, one critic probe per evaluation, and a second
 /// invocation resuming the finished run instead of training.
 fn markovian_learns_dense_umaze_and_resumes(method: &str, fields: &[&str]) -> MarkovianRun {
@@ -298,6 +300,8 @@ fn markovian_learns_dense_umaze_and_resumes(method: &str, fields: &[&str]) -> Ma
                 "20000",
                 "--eval-every",
                 "10000",
+                "--eval-episodes",
+                "50",
             ])
             .args(["--batch-size", "256", "--seed", "0", "--dataset"])
             .arg(&data)
