@@ -18,9 +18,9 @@ use burn::tensor::activation::softmax;
 use burn::tensor::{DType, Device, Shape, Tensor, TensorData};
 use rayon::prelude::*;
 
-use crate::critic::exp_approx;
 use crate::dropout::{maybe_dropout, DropoutRng};
 use crate::host_tensor::{f32_values, flex_tensor, last_dim, with_avx2};
+use crate::mish::exp_approx;
 
 /// dropout(softmax(`scale` · `scores` + `bias`)) over the last dimension, for `scores
 /// [B, H, M, N]` and the additive mask `bias [B, 1, M, N]` (shared by the heads); dropout with

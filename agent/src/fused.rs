@@ -1,6 +1,6 @@
 //! Whether the fused host kernels run (the default) or the burn tensor ops they replace.
 //!
-//! The fused kernels ([`crate::critic::mish`]'s host path, [`crate::layer_norm::LayerNorm`])
+//! The fused kernels ([`crate::mish::mish`], [`crate::layer_norm::LayerNorm`])
 //! compute what burn's ops compute, up to rounding; turning them off gives the baseline they
 //! are measured against (`bench train --compare-kernels`, a child process per side).
 

@@ -30,6 +30,7 @@ mod host_tensor;
 pub mod iql;
 pub mod layer_norm;
 pub mod linear;
+pub mod mish;
 pub mod mlp;
 pub mod precision;
 pub mod presets;

@@ -12,11 +12,11 @@ use burn::tensor::{Device, Tensor, TensorData};
 use qtbench_agent::attention::attention_bias;
 use qtbench_agent::attention_softmax::{attention_weights, attention_weights_by_tensor_ops};
 use qtbench_agent::bf16_gemm;
-use qtbench_agent::critic::{mish, mish_by_tensor_ops};
 use qtbench_agent::dropout::DropoutRng;
 use qtbench_agent::fused_adam::FusedAdamConfig;
 use qtbench_agent::layer_norm::{layer_norm_by_tensor_ops, LayerNorm, LayerNormConfig};
 use qtbench_agent::linear::linear;
+use qtbench_agent::mish::{mish, mish_by_tensor_ops};
 use qtbench_agent::mlp::{Mlp, MlpConfig};
 use qtbench_agent::precision::{set_matmul_precision, MatmulPrecision};
 
