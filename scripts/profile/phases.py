@@ -45,7 +45,8 @@ KERNELS = [
 
 
 FUSED = [
-    ("critic::mish_parts", "the critics' Mish"),
+    ("mish::", "the critics' Mish"),
+    ("fused_adam::", "Adam's update"),
     ("layer_norm::", "layer norm"),
     ("attention_softmax::", "attention weights"),
     ("linear::", "linear layers' bias and its gradient"),
@@ -89,9 +90,13 @@ def kernel(stack):
     # qtbench's own fused loops, whatever std function (e.g. `Vec`'s `from_iter`) they inline
     # into; the GEMM the fused linear layer calls stays matrix multiplication.
     if "gemm" not in leaf:
-        for marker, name in FUSED:
-            if any(marker in frame for frame in stack[:3]):
-                return "qtbench's fused kernels: " + name
+        # A loop built for AVX2 is a `with_avx2` frame, under rayon's frames when it runs in
+        # the pool: its kernel is the first qtbench frame above it.
+        depth = 10 if "with_avx2" in leaf else 3
+        for frame in stack[:depth]:
+            for marker, name in FUSED:
+                if marker in frame:
+                    return "qtbench's fused kernels: " + name
     for name, markers in KERNELS:
         if any(m in leaf for m in markers):
             return name

@@ -226,12 +226,17 @@ pub(crate) fn bench_kernels(calls: usize, shapes: &KernelShapes) -> Result<()> {
             let ops = ms_per_call(calls, input, tracked, |x| pass(x, false));
             report(label, fused, ops, round);
         };
-        let mish_pass = |x, fused| {
-            if fused {
-                mish(x)
+        let mish_pass = |x: Tensor<2>, fused| {
+            let y = if fused {
+                mish(x.clone())
             } else {
-                mish_by_tensor_ops(x)
+                mish_by_tensor_ops(x.clone())
+            };
+            if x.is_tracked() {
+                let grads = y.clone().sum().backward();
+                black_box(x.grad(&grads));
             }
+            y
         };
         let norm_pass = |x, fused| layer_norm_pass(&norm, x, fused);
         let linear = |x, fused| linear_pass(&mlp_in, x, fused);
@@ -249,7 +254,7 @@ pub(crate) fn bench_kernels(calls: usize, shapes: &KernelShapes) -> Result<()> {
         };
         let attention = |x, fused| attention_pass(x, tokens, fused);
         for (kind, tracked) in [
-            ("value and slope (a trained critic)", true),
+            ("forward and backward (a trained critic)", true),
             ("value only (targets, inference)", false),
         ] {
             let label = format!("critic Mish, {kind} {critic}");
