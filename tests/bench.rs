@@ -136,8 +136,8 @@ fn kernels_prints_both_sides_of_every_fused_kernel_twice() {
     );
     let text = String::from_utf8_lossy(&out.stdout);
     for kernel in [
-        "value and slope (a trained critic) [16 × 8]",
-        "value only (targets, inference) [16 × 8]",
+        "Mish, forward and backward (a trained critic) [16 × 8]",
+        "Mish, value only (targets, inference) [16 × 8]",
         "layer norm, forward and backward (training) [12 × 5]",
         "layer norm, forward (targets, inference) [12 × 5]",
         "linear + bias, forward and backward (training) [12 × 5 → 20]",
