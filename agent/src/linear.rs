@@ -188,8 +188,15 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, bias: &FlexTensor) -> FlexTensor
     flex_tensor(output, shape)
 }
 
+/// Floats the block [`bias_rows`] repeats holds at least: 4 KiB (under twice that, or one row
+/// where a row is wider), so that every copy reads from the L1 cache. Doubling the filled part
+/// all the way read each copy's source back from memory: in an evaluation's outputs of 9000
+/// rows that was nearly a tenth of the policy's forward.
+const BIAS_BLOCK: usize = 1024;
+
 /// `rows` copies of `bias` in a row-major buffer: the first row, then the filled part copied
-/// after itself until the buffer is full (a handful of large copies, not one per row).
+/// after itself until it holds [`BIAS_BLOCK`] floats or more, then that block over and over (a
+/// few large copies, not one per row).
 fn bias_rows(bias: &[f32], rows: usize) -> Vec<f32> {
     let total = rows * bias.len();
     let mut output = Vec::with_capacity(total);
@@ -197,8 +204,14 @@ fn bias_rows(bias: &[f32], rows: usize) -> Vec<f32> {
         return output;
     }
     output.extend_from_slice(bias);
-    while output.len() < total {
+    while output.len() < total.min(BIAS_BLOCK) {
         let take = output.len().min(total - output.len());
+        output.extend_from_within(..take);
+    }
+    // A whole number of rows: every copy below starts at a row's start.
+    let block = output.len();
+    while output.len() < total {
+        let take = block.min(total - output.len());
         output.extend_from_within(..take);
     }
     output
@@ -348,10 +361,15 @@ mod tests {
 
     #[test]
     fn bias_rows_repeats_the_bias_in_every_row() {
-        for rows in [0, 1, 2, 3, 7, 64] {
+        for rows in [0, 1, 2, 3, 7, 64, 341, 342, 343, 5000] {
             let filled = bias_rows(&[1.0, 2.0, 3.0], rows);
             assert_eq!(filled, [1.0, 2.0, 3.0].repeat(rows), "{rows} rows");
         }
+        // Rows wider than the block, and a width that does not divide it.
+        let wide: Vec<f32> = (0..5000).map(|i| i as f32).collect();
+        assert_eq!(bias_rows(&wide, 3), wide.repeat(3));
+        let odd: Vec<f32> = (0..100).map(|i| i as f32).collect();
+        assert_eq!(bias_rows(&odd, 97), odd.repeat(97));
     }
 
     #[test]
