@@ -20,12 +20,14 @@ PHASES = [
     ("QT step: Bellman targets (EMA policy and target critics forward)", ["qt::bootstrap_values"], []),
     ("QT step: critic update (forward, backward, Adam)", ["qt::critic_step"], []),
     ("QT step: policy forward (with dropout)", ["BatchTensors::forward_with"], []),
-    ("QT step: optimiser (Adam) and gradient clipping", ["burn_optim::", "grad_clip::"], []),
-    ("QT step: targets and EMA (Polyak)", ["soft_update::", "update_targets"], []),
-    ("QT step: policy backward (and the Q term through the critics)", ["::backward"], []),
+    # The next three hold for every method; a QT step's backward is the policy's, with the Q
+    # term through the critics.
+    ("training step: optimiser (Adam) and gradient clipping", ["burn_optim::", "grad_clip::", "fused_adam::"], []),
+    ("training step: target networks (EMA, Polyak)", ["soft_update::", "update_targets"], []),
+    ("training step: backward passes", ["::backward"], []),
     ("QT step: policy copies per slice and graph set-up", ["QtTrainer::train_step"], []),
     ("data: batch sampling", ["WindowSampler::"], []),
-    ("transition methods: CQL, TD3+BC, IQL step", ["CqlTrainer::", "Td3BcTrainer::", "IqlTrainer::"], []),
+    ("transition methods: CQL, TD3+BC, IQL step (forward passes and the rest)", ["CqlTrainer::", "Td3BcTrainer::", "IqlTrainer::"], []),
     ("start-up: dataset load and checks", ["qtbench_datasets::"], []),
     ("checkpoints and logs", ["checkpoint::", "driver::write", "serde_json"], []),
 ]
