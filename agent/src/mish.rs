@@ -114,10 +114,7 @@ impl<C: CheckpointStrategy> MishOps for Autodiff<Flex, C> {
                     flex_tensor(output, shape),
                 )
             }
-            OpsKind::UnTracked(prep) => {
-                let shape = x.layout().shape().clone();
-                prep.finish(flex_tensor(mish_values(&f32_values(&x)), shape))
-            }
+            OpsKind::UnTracked(prep) => prep.finish(<Flex as MishOps>::fused_mish(x)),
         }
     }
 }
@@ -132,9 +129,7 @@ pub fn mish_values(inputs: &[f32]) -> Vec<f32> {
         #[inline(always)]
         || {
             for (value, &x) in values.iter_mut().zip(inputs) {
-                let e = exp_approx(if x > 20.0 { 20.0 } else { x });
-                let n = e * (e + 2.0);
-                *value = x * (n / (n + 2.0));
+                *value = x * exp_and_tanh_softplus(x).1;
             }
         },
     );
@@ -153,9 +148,7 @@ pub fn mish_with_slope(inputs: &[f32]) -> (Vec<f32>, Vec<f32>) {
         #[inline(always)]
         || {
             for ((out, slope), &x) in output.iter_mut().zip(slopes.iter_mut()).zip(inputs) {
-                let e = exp_approx(if x > 20.0 { 20.0 } else { x });
-                let n = e * (e + 2.0);
-                let t = n / (n + 2.0);
+                let (e, t) = exp_and_tanh_softplus(x);
                 let value = x * t;
                 let sigmoid = e / (e + 1.0);
                 let s = t + x * (-(t * t) + 1.0) * sigmoid;
@@ -166,6 +159,15 @@ pub fn mish_with_slope(inputs: &[f32]) -> (Vec<f32>, Vec<f32>) {
         },
     );
     (output, slopes)
+}
+
+/// (eˣ, tanh(softplus(x))) as [`mish_by_tensor_ops`] computes them: eˣ clamped at 20, n =
+/// eˣ(eˣ + 2), then n / (n + 2). The clamp is written so that it does not turn NaN into 20.
+#[inline(always)]
+fn exp_and_tanh_softplus(x: f32) -> (f32, f32) {
+    let e = exp_approx(if x > 20.0 { 20.0 } else { x });
+    let n = e * (e + 2.0);
+    (e, n / (n + 2.0))
 }
 
 /// eˣ in f32 without a libm call or a branch, so that a loop of it vectorises: Cephes' `expf`
@@ -269,7 +271,8 @@ mod tests {
         let offsets: Vec<f32> = xs
             .iter()
             .zip(&slopes)
-            .map(|(&x, &s)| mish_values(&[x])[0] - x * s)
+            .zip(mish_values(&xs))
+            .map(|((&x, &s), value)| value - x * s)
             .collect();
         let tensor = |v: &[f32]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [n]), &device);
         let through = |f: &dyn Fn(Tensor<1>) -> Tensor<1>| {
