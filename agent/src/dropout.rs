@@ -65,19 +65,37 @@ impl DropoutRng {
 
     /// `n` values, each 0 with probability `prob` and 1 / (1 − prob) otherwise. Each element
     /// takes 16 random bits, so `prob` is rounded to a multiple of 2⁻¹⁶ (0.1 → 0.100006).
+    ///
+    /// The bits come from one `fill_bytes` over the whole mask, 8 bytes per 4 elements (a
+    /// partial last group still takes 8): the stream and the mask of a `next_u64` per 4
+    /// elements, without a call per draw, and a select loop the compiler vectorises.
     pub fn keep_mask(&mut self, n: usize, prob: f64) -> Vec<f32> {
-        let threshold = (prob * 65_536.0).round() as u64;
+        let threshold = (prob * 65_536.0).round() as u32;
         let kept = (1.0 / (1.0 - prob)) as f32;
+        let mut draws = vec![0u16; n.div_ceil(4) * 4];
+        self.rng.fill_bytes(bytemuck::cast_slice_mut(&mut draws));
         let mut mask = vec![0.0f32; n];
-        for chunk in mask.chunks_mut(4) {
-            let bits = self.rng.next_u64();
-            for (lane, m) in chunk.iter_mut().enumerate() {
-                let draw = (bits >> (16 * lane)) & 0xffff;
-                *m = if draw >= threshold { kept } else { 0.0 };
-            }
-        }
+        keep_where(&mut mask, &draws, threshold, kept);
         mask
     }
+}
+
+/// `kept` where the little-endian draw is at least `threshold`, 0 elsewhere. The values are
+/// moved into the closure: captured by reference, the threshold was re-read from memory for
+/// every element and the loop stayed scalar.
+fn keep_where(mask: &mut [f32], draws: &[u16], threshold: u32, kept: f32) {
+    crate::host_tensor::with_avx2(
+        #[inline(always)]
+        move || {
+            for (m, &draw) in mask.iter_mut().zip(draws) {
+                *m = if u32::from(u16::from_le(draw)) >= threshold {
+                    kept
+                } else {
+                    0.0
+                };
+            }
+        },
+    );
 }
 
 /// [`DropoutRng::apply`] when a generator is given (training), the identity otherwise.
@@ -108,6 +126,50 @@ mod tests {
             .all(|&m| m == 0.0 || (m - 1.0 / 0.9).abs() < 1e-6));
         let mean = mask.iter().map(|&m| m as f64).sum::<f64>() / mask.len() as f64;
         assert!((mean - 1.0).abs() < 0.005, "mean {mean}");
+    }
+
+    /// The mask of one `next_u64` per 4 elements, 16 bits each from the lowest: the draw
+    /// [`DropoutRng::keep_mask`] must reproduce bit for bit.
+    fn mask_one_draw_at_a_time(rng: &mut DropoutRng, n: usize, prob: f64) -> Vec<f32> {
+        let threshold = (prob * 65_536.0).round() as u64;
+        let kept = (1.0 / (1.0 - prob)) as f32;
+        let mut mask = vec![0.0f32; n];
+        for chunk in mask.chunks_mut(4) {
+            let bits = rng.rng.next_u64();
+            for (lane, m) in chunk.iter_mut().enumerate() {
+                let draw = (bits >> (16 * lane)) & 0xffff;
+                *m = if draw >= threshold { kept } else { 0.0 };
+            }
+        }
+        mask
+    }
+
+    /// Same masks and the same stream afterwards as a draw at a time, for lengths around the
+    /// 4-element groups and ChaCha's 64-byte blocks, one mask after another from one stream.
+    #[test]
+    fn masks_are_the_draw_at_a_time_masks() {
+        let mut whole = DropoutRng::seed_from_u64(11);
+        let mut one_by_one = DropoutRng::seed_from_u64(11);
+        for (n, prob) in [
+            (1, 0.1),
+            (3, 0.5),
+            (4, 0.1),
+            (5, 0.25),
+            (31, 0.1),
+            (33, 0.9),
+        ]
+        .into_iter()
+        .chain([(127, 0.1), (129, 0.3), (1000, 0.1), (4097, 0.05)])
+        {
+            let fast = whole.keep_mask(n, prob);
+            let reference = mask_one_draw_at_a_time(&mut one_by_one, n, prob);
+            assert_eq!(
+                fast.iter().map(|m| m.to_bits()).collect::<Vec<_>>(),
+                reference.iter().map(|m| m.to_bits()).collect::<Vec<_>>(),
+                "n {n}, prob {prob}"
+            );
+        }
+        assert_eq!(whole.rng.next_u64(), one_by_one.rng.next_u64());
     }
 
     #[test]
