@@ -78,6 +78,22 @@ fn anchors_run_on_the_device_bench_measures_unless_told_otherwise() {
         table.contains("official QT in PyTorch on cpu (12.5 ms/step"),
         "{table}"
     );
+    // Beside each reference step, the bound at the CPU's measured multiply-add peak.
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("fma") && std::arch::is_x86_feature_detected!("avx2") {
+        let rows = table.lines().filter(|l| l.starts_with("b "));
+        for row in rows {
+            assert!(row.contains("; at the CPU's f32 FMA peak ("), "{row}");
+            assert!(
+                row.contains(" FMA) with no other work the step would be "),
+                "{row}"
+            );
+        }
+        assert!(
+            table.contains("FMA peak: this CPU's f32 multiply-adds"),
+            "{table}"
+        );
+    }
 
     std::fs::remove_file(dir.path().join("calls.txt")).unwrap();
     let out = bench_b(dir.path(), &scripts, &["--anchor-device", "cuda:0"]);

@@ -16,6 +16,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::anchors::Anchors;
+use super::fma_peak::{self, FmaPeak};
 
 /// Best steps/s over `repeats` runs of `run(steps)`.
 pub(crate) fn best_rate(steps: usize, repeats: usize, mut run: impl FnMut(usize)) -> f64 {
@@ -530,6 +531,9 @@ pub(crate) fn bench_train(
     };
     println!("GFLOP/step: the model's count (every token through every block, as the official code computes it) / what this implementation executes; GFLOP/s: executed FLOPs per second");
     println!("GEMM peak: burn's [7936, 256] x [256, 256] matmul on the same threads, best of 5");
+    if anchors.is_some() && device.is_host() {
+        println!("FMA peak: this CPU's f32 multiply-adds on the same threads (independent chains in its widest vectors, best of 5), measured in every round beside the reference step");
+    }
     println!(
         "{:<8} {:>7} {:>10} {:>9} {:>15} {:>9} {:>10}   same-run comparison",
         "config", "threads", "ms/step", "steps/s", "GFLOP/step", "GFLOP/s", "% of GEMM"
@@ -565,8 +569,18 @@ pub(crate) fn bench_train(
                     // The reference step right after ours (the fused one), on the same threads
                     // and at the same precision.
                     if let (Some(anchors), false) = (anchors, variant.reference_kernels) {
-                        let anchor =
-                            anchor_comparison(anchors, name, n, precision, (ms, executed, peak))?;
+                        // A bf16 product is bounded by other instructions than f32 FMAs.
+                        let fma_peak = (device.is_host() && precision == MatmulPrecision::F32)
+                            .then(|| fma_peak::measure(n))
+                            .flatten();
+                        let anchor = anchor_comparison(
+                            anchors,
+                            name,
+                            n,
+                            precision,
+                            (ms, executed, peak),
+                            fma_peak,
+                        )?;
                         comparison = format!("{comparison}; {anchor}");
                     }
                     let rate = executed / 1e9 / (ms / 1e3);
@@ -594,6 +608,7 @@ fn anchor_comparison(
     threads: usize,
     precision: MatmulPrecision,
     (ms, executed, peak): (f64, f64, f64),
+    fma_peak: Option<FmaPeak>,
 ) -> Result<String> {
     let (theirs, their_gemm) = anchors.train_step(name, threads, precision)?;
     let what = match name {
@@ -612,12 +627,23 @@ fn anchor_comparison(
             )
         })
         .unwrap_or_default();
+    // The same bound at the CPU's multiply-add peak: beyond it no f32 kernel can take the step.
+    let ceiling = fma_peak
+        .map(|p| {
+            format!(
+                "; at the CPU's f32 FMA peak ({:.0} GFLOP/s, {}) with no other work the step would be {:.2}x",
+                p.gflops,
+                p.instructions,
+                theirs / (executed / 1e9 / p.gflops * 1e3)
+            )
+        })
+        .unwrap_or_default();
     let autocast = match precision {
         MatmulPrecision::F32 => "",
         MatmulPrecision::Bf16 => " under bf16 autocast",
     };
     Ok(format!(
-        "{:.2}x {what} in PyTorch{autocast} on {} ({theirs:.1} ms/step, same run{kernels})",
+        "{:.2}x {what} in PyTorch{autocast} on {} ({theirs:.1} ms/step, same run{kernels}{ceiling})",
         theirs / ms,
         anchors.train_device()?
     ))

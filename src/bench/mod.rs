@@ -3,6 +3,7 @@
 //! measurements (`measure`).
 
 mod anchors;
+mod fma_peak;
 mod kernels;
 mod measure;
 
