@@ -9,6 +9,7 @@ use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 
 use crate::attention_softmax::attention_weights;
+use crate::batched_matmul::batched_matmul;
 use crate::dropout::DropoutRng;
 use crate::linear::linear;
 
@@ -122,8 +123,11 @@ impl CausalSelfAttention {
         let k = heads_first(&self.key, x.clone(), n);
         let v = heads_first(&self.value, x, n);
         let scale = 1.0 / (dh as f32).sqrt();
-        let weights = attention_weights(q.matmul(k.swap_dims(2, 3)), scale, bias, rng, prob);
-        let context = weights.matmul(v).swap_dims(1, 2).reshape([b, m, h]);
+        let scores = batched_matmul(q, k.swap_dims(2, 3));
+        let weights = attention_weights(scores, scale, bias, rng, prob);
+        let context = batched_matmul(weights, v)
+            .swap_dims(1, 2)
+            .reshape([b, m, h]);
         linear(&self.output, context)
     }
 }

@@ -60,6 +60,11 @@ pub(crate) mod testing {
         t.into_data().try_to_vec::<f32>().unwrap()
     }
 
+    /// The bits of every value, for comparisons that must be exact.
+    pub(crate) fn bits<const D: usize>(t: Tensor<D>) -> Vec<u32> {
+        values(t).iter().map(|v| v.to_bits()).collect()
+    }
+
     /// Every `fused` value within `tolerance`·(1 + |reference|) of burn's.
     pub(crate) fn assert_close(what: &str, fused: &[f32], reference: &[f32], tolerance: f32) {
         assert_eq!(fused.len(), reference.len(), "{what}: lengths");

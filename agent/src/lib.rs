@@ -7,6 +7,7 @@
 pub mod allocator;
 pub mod attention;
 pub mod attention_softmax;
+pub mod batched_matmul;
 pub mod bf16_gemm;
 pub mod checkpoint;
 pub mod cql;
