@@ -79,19 +79,11 @@ impl Backward<Flex, 3> for LinearBackward {
         if let Some(node) = node_x {
             let weight = ops.state.weight.as_ref().expect("saved when x is tracked");
             let d_in = weight.layout().shape()[0];
-            let mut dx = vec![0.0f32; rows * d_in];
             let w = f32_values(weight);
             // dx [rows, d_in] = dy [rows, d_out] · Wᵀ (Wᵀ read through W's strides).
             // SAFETY: every slice holds the rows × columns its strides address.
-            unsafe {
-                gemm_into(
-                    (rows, d_in, d_out),
-                    &mut dx,
-                    false,
-                    (&dy_values, d_out, 1),
-                    (&w, 1, d_out),
-                );
-            }
+            let dx =
+                unsafe { gemm_new((rows, d_in, d_out), (&dy_values, d_out, 1), (&w, 1, d_out)) };
             let mut shape = output_grad.layout().shape().clone();
             let last = shape.num_dims() - 1;
             shape[last] = d_in;
@@ -101,18 +93,15 @@ impl Backward<Flex, 3> for LinearBackward {
             let x = ops.state.x.as_ref().expect("saved when W is tracked");
             let d_in = last_dim(x);
             let x_values = f32_values(x);
-            let mut dw = vec![0.0f32; d_in * d_out];
             // dW [d_in, d_out] = xᵀ [d_in, rows] · dy [rows, d_out].
             // SAFETY: as above.
-            unsafe {
-                gemm_into(
+            let dw = unsafe {
+                gemm_new(
                     (d_in, d_out, rows),
-                    &mut dw,
-                    false,
                     (&x_values, 1, d_in),
                     (&dy_values, d_out, 1),
-                );
-            }
+                )
+            };
             grads.register::<Flex>(node.id, flex_tensor(dw, Shape::new([d_in, d_out])));
         }
         if let Some(node) = node_bias {
@@ -249,18 +238,69 @@ unsafe fn gemm_into(
         };
         return;
     }
+    // SAFETY: the caller vouches for the operands' strides; dst is m × n row-major.
+    unsafe {
+        gemm_f32(
+            (m, n, k),
+            dst.as_mut_ptr(),
+            accumulate,
+            (lhs, lhs_rs, lhs_cs),
+            (rhs, rhs_rs, rhs_cs),
+        )
+    }
+}
+
+/// `lhs [m, k] · rhs [k, n]` in a new row-major vector, which the f32 product writes without
+/// zeroing it first (the bf16 one is given zeros).
+///
+/// # Safety
+/// As [`gemm_into`].
+unsafe fn gemm_new(
+    (m, n, k): (usize, usize, usize),
+    lhs: (&[f32], usize, usize),
+    rhs: (&[f32], usize, usize),
+) -> Vec<f32> {
+    if matmul_precision() == MatmulPrecision::Bf16 {
+        let mut dst = vec![0.0; m * n];
+        // SAFETY: the caller vouches for the operands' strides.
+        unsafe { gemm_into((m, n, k), &mut dst, false, lhs, rhs) };
+        return dst;
+    }
+    let mut dst = Vec::with_capacity(m * n);
+    // SAFETY: the caller vouches for the strides; the capacity holds m × n floats, which `gemm`
+    // writes without reading when it does not accumulate, and so all of them are set.
+    unsafe {
+        gemm_f32((m, n, k), dst.as_mut_ptr(), false, lhs, rhs);
+        dst.set_len(m * n);
+    }
+    dst
+}
+
+/// The f32 product of [`gemm_into`] onto `dst`, which holds m × n floats (read only when
+/// `accumulate`), with burn-flex's threading rule.
+///
+/// # Safety
+/// As [`gemm_into`], and `dst` must be valid for m × n writes.
+unsafe fn gemm_f32(
+    (m, n, k): (usize, usize, usize),
+    dst: *mut f32,
+    accumulate: bool,
+    (lhs, lhs_rs, lhs_cs): (&[f32], usize, usize),
+    (rhs, rhs_rs, rhs_cs): (&[f32], usize, usize),
+) {
+    let work = m.saturating_mul(n).saturating_mul(k);
     let parallelism = if work >= PARALLEL_THRESHOLD {
         gemm::Parallelism::Rayon(0)
     } else {
         gemm::Parallelism::None
     };
-    // SAFETY: the caller vouches for the operands' strides; dst is m × n row-major.
+    // SAFETY: the caller vouches for the operands' strides and dst's m × n floats.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst.as_mut_ptr(),
+            dst,
             1,
             n as isize,
             accumulate,
