@@ -203,19 +203,64 @@ impl Ctp {
         let (from, steps) = (read_steps.start, read_steps.len());
         let select = |t: Tensor<3>| {
             let width = t.dims()[2];
-            t.reshape([b, k, n, width])
-                .narrow(1, from, steps)
-                .narrow(2, first, read)
-                .reshape([b, steps * read, width])
+            let t = narrow_unless_whole(t.reshape([b, k, n, width]), 1, from, steps);
+            narrow_unless_whole(t, 2, first, read).reshape([b, steps * read, width])
         };
         let bias_rows =
             select(bias.reshape([b, n * k, n * k])).reshape([b, 1, steps * read, n * k]);
         let x = last.forward_selected(x, bias_rows, select, rng);
         let x = self.final_norm.forward(x).reshape([b, steps, read, h]);
-        let token = |i: usize| x.clone().narrow(2, i, 1).reshape([b, steps, h]);
+        let token = |i: usize| narrow_unless_whole(x.clone(), 2, i, 1).reshape([b, steps, h]);
         CtpOutput {
             actions: linear(&self.action_head, token(0)).tanh(),
             next_states: self.state_head.as_ref().map(|head| linear(head, token(1))),
+        }
+    }
+}
+
+/// `t.narrow(dim, start, len)`, or `t` itself where that is the whole dimension: the same
+/// values, without a slice in the graph, whose backward would build a zeroed tensor of the
+/// whole input to assign the gradient into (training reads every step of every window).
+fn narrow_unless_whole<const D: usize>(
+    t: Tensor<D>,
+    dim: usize,
+    start: usize,
+    len: usize,
+) -> Tensor<D> {
+    if start == 0 && len == t.dims()[dim] {
+        t
+    } else {
+        t.narrow(dim, start, len)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::host_tensor::testing::bits;
+    use burn::tensor::Distribution;
+
+    /// The whole dimension passes through as it is, a part of it is narrowed, and the gradient
+    /// reaching the input is the narrowed path's bit for bit in both cases.
+    #[test]
+    fn narrowing_to_the_whole_dimension_is_the_identity_and_keeps_the_gradient() {
+        let device = Device::flex().autodiff();
+        let x = Tensor::<3>::random([2, 3, 4], Distribution::Default, &device).require_grad();
+        let upstream = |len: usize| {
+            Tensor::<3>::random([2, len, 4], Distribution::Default, &device).without_autodiff()
+        };
+        for (start, len) in [(0, 3), (1, 2), (0, 1)] {
+            let weights = upstream(len).autodiff();
+            let run = |skip: bool| {
+                let y = if skip {
+                    narrow_unless_whole(x.clone(), 1, start, len)
+                } else {
+                    x.clone().narrow(1, start, len)
+                };
+                let grads = (y.clone() * weights.clone()).sum().backward();
+                (bits(y), bits(x.grad(&grads).unwrap()))
+            };
+            assert_eq!(run(true), run(false), "start {start}, len {len}");
         }
     }
 }
