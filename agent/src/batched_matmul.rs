@@ -21,6 +21,7 @@ use burn::tensor::{DType, Device, Shape, Tensor};
 use rayon::prelude::*;
 
 use crate::host_tensor::flex_tensor;
+use crate::linear::{gemm_raw, PARALLEL_THRESHOLD};
 
 /// `lhs [B, H, M, K] · rhs [B, H, K, N]`, both with the same leading dimensions.
 pub fn batched_matmul(lhs: Tensor<4>, rhs: Tensor<4>) -> Tensor<4> {
@@ -106,9 +107,8 @@ impl<C: CheckpointStrategy> BatchedMatmulOps for Autodiff<Flex, C> {
 }
 
 /// burn-flex's rules for splitting a batched product across rayon's threads: a matrix of
-/// 192³ multiply-adds or more is split inside `gemm` unless the batch is split instead, from
-/// 4 matrices and 128³ multiply-adds in all.
-const PARALLEL_THRESHOLD: usize = 192 * 192 * 192;
+/// [`PARALLEL_THRESHOLD`] multiply-adds or more is split inside `gemm` unless the batch is split
+/// instead, from 4 matrices and 128³ multiply-adds in all.
 const BATCH_PARALLEL_THRESHOLD: usize = 128 * 128 * 128;
 
 /// One input's matrices: where each starts and its row and column strides.
@@ -188,42 +188,27 @@ fn write_product(
         // from their layouts, which address only elements of their storage; with `read_dst`
         // false `gemm` writes every output element without reading it.
         unsafe {
-            gemm::gemm(
-                m,
-                n,
-                k,
+            gemm_raw(
+                (m, n, k),
                 out.as_mut_ptr().cast::<f32>(),
-                1,
-                n as isize,
                 false,
-                a.matrix(index, heads),
-                a.col_stride,
-                a.row_stride,
-                b.matrix(index, heads),
-                b.col_stride,
-                b.row_stride,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
+                (a.matrix(index, heads), a.row_stride, a.col_stride),
+                (b.matrix(index, heads), b.row_stride, b.col_stride),
                 parallelism,
             );
         }
     };
-    let spare = out;
     if size > 0 {
         if per_matrix >= PARALLEL_THRESHOLD && !prefer_batch_parallel {
-            for (index, out) in spare.chunks_mut(size).enumerate() {
+            for (index, out) in out.chunks_mut(size).enumerate() {
                 run(index, out, gemm::Parallelism::Rayon(0));
             }
         } else if total >= BATCH_PARALLEL_THRESHOLD && matrices > 1 {
-            spare
-                .par_chunks_mut(size)
+            out.par_chunks_mut(size)
                 .enumerate()
                 .for_each(|(index, out)| run(index, out, gemm::Parallelism::None));
         } else {
-            for (index, out) in spare.chunks_mut(size).enumerate() {
+            for (index, out) in out.chunks_mut(size).enumerate() {
                 run(index, out, gemm::Parallelism::None);
             }
         }

@@ -246,11 +246,8 @@ mod tests {
     fn narrowing_to_the_whole_dimension_is_the_identity_and_keeps_the_gradient() {
         let device = Device::flex().autodiff();
         let x = Tensor::<3>::random([2, 3, 4], Distribution::Default, &device).require_grad();
-        let upstream = |len: usize| {
-            Tensor::<3>::random([2, len, 4], Distribution::Default, &device).without_autodiff()
-        };
         for (start, len) in [(0, 3), (1, 2), (0, 1)] {
-            let weights = upstream(len).autodiff();
+            let weights = Tensor::<3>::random([2, len, 4], Distribution::Default, &device);
             let run = |skip: bool| {
                 let y = if skip {
                     narrow_unless_whole(x.clone(), 1, start, len)

@@ -208,7 +208,7 @@ fn bias_rows(bias: &[f32], rows: usize) -> Vec<f32> {
 
 /// burn-flex's rule: split a product across rayon's threads from 192³ multiply-adds on (the
 /// bf16 product too: on two threads no other threshold measured better).
-const PARALLEL_THRESHOLD: usize = 192 * 192 * 192;
+pub(crate) const PARALLEL_THRESHOLD: usize = 192 * 192 * 192;
 
 /// `dst [m, n]` (row-major) = `dst` (when `accumulate`, else 0) + lhs [m, k] · rhs [k, n], each
 /// operand given as (values, row stride, column stride), at [`matmul_precision`].
@@ -296,6 +296,34 @@ unsafe fn gemm_f32(
     };
     // SAFETY: the caller vouches for the operands' strides and dst's m × n floats.
     unsafe {
+        gemm_raw(
+            (m, n, k),
+            dst,
+            accumulate,
+            (lhs.as_ptr(), lhs_rs as isize, lhs_cs as isize),
+            (rhs.as_ptr(), rhs_rs as isize, rhs_cs as isize),
+            parallelism,
+        )
+    }
+}
+
+/// burn-flex's f32 `gemm` call: `dst [m, n]` (row-major) = `dst` (when `accumulate`; else
+/// written without being read) + lhs [m, k] · rhs [k, n], each operand its first element and
+/// its (row, column) strides.
+///
+/// # Safety
+/// Each operand's strides must address only elements of its allocation, and `dst` must be
+/// valid for m × n writes.
+pub(crate) unsafe fn gemm_raw(
+    (m, n, k): (usize, usize, usize),
+    dst: *mut f32,
+    accumulate: bool,
+    (lhs, lhs_rs, lhs_cs): (*const f32, isize, isize),
+    (rhs, rhs_rs, rhs_cs): (*const f32, isize, isize),
+    parallelism: gemm::Parallelism,
+) {
+    // SAFETY: the caller vouches for the operands and dst.
+    unsafe {
         gemm::gemm(
             m,
             n,
@@ -304,12 +332,12 @@ unsafe fn gemm_f32(
             1,
             n as isize,
             accumulate,
-            lhs.as_ptr(),
-            lhs_cs as isize,
-            lhs_rs as isize,
-            rhs.as_ptr(),
-            rhs_cs as isize,
-            rhs_rs as isize,
+            lhs,
+            lhs_cs,
+            lhs_rs,
+            rhs,
+            rhs_cs,
+            rhs_rs,
             1.0,
             1.0,
             false,
