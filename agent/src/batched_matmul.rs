@@ -21,7 +21,7 @@ use burn::tensor::{DType, Device, Shape, Tensor};
 use rayon::prelude::*;
 
 use crate::host_tensor::flex_tensor;
-use crate::linear::{gemm_raw, PARALLEL_THRESHOLD};
+use crate::linear::{gemm_raw, splits_across_threads};
 
 /// `lhs [B, H, M, K] · rhs [B, H, K, N]`, both with the same leading dimensions.
 pub fn batched_matmul(lhs: Tensor<4>, rhs: Tensor<4>) -> Tensor<4> {
@@ -106,8 +106,8 @@ impl<C: CheckpointStrategy> BatchedMatmulOps for Autodiff<Flex, C> {
     }
 }
 
-/// burn-flex's rules for splitting a batched product across rayon's threads: a matrix of
-/// [`PARALLEL_THRESHOLD`] multiply-adds or more is split inside `gemm` unless the batch is split
+/// burn-flex's rules for splitting a batched product across rayon's threads: a matrix large
+/// enough for [`splits_across_threads`] is split inside `gemm` unless the batch is split
 /// instead, from 4 matrices and 128³ multiply-adds in all.
 const BATCH_PARALLEL_THRESHOLD: usize = 128 * 128 * 128;
 
@@ -199,7 +199,7 @@ fn write_product(
         }
     };
     if size > 0 {
-        if per_matrix >= PARALLEL_THRESHOLD && !prefer_batch_parallel {
+        if splits_across_threads((m, n, k)) && !prefer_batch_parallel {
             for (index, out) in out.chunks_mut(size).enumerate() {
                 run(index, out, gemm::Parallelism::Rayon(0));
             }

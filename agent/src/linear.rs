@@ -208,7 +208,12 @@ fn bias_rows(bias: &[f32], rows: usize) -> Vec<f32> {
 
 /// burn-flex's rule: split a product across rayon's threads from 192³ multiply-adds on (the
 /// bf16 product too: on two threads no other threshold measured better).
-pub(crate) const PARALLEL_THRESHOLD: usize = 192 * 192 * 192;
+const PARALLEL_THRESHOLD: usize = 192 * 192 * 192;
+
+/// Whether an m × n × k product is split across rayon's threads ([`PARALLEL_THRESHOLD`]).
+pub(crate) fn splits_across_threads((m, n, k): (usize, usize, usize)) -> bool {
+    m.saturating_mul(n).saturating_mul(k) >= PARALLEL_THRESHOLD
+}
 
 /// `dst [m, n]` (row-major) = `dst` (when `accumulate`, else 0) + lhs [m, k] · rhs [k, n], each
 /// operand given as (values, row stride, column stride), at [`matmul_precision`].
@@ -223,7 +228,6 @@ unsafe fn gemm_into(
     (rhs, rhs_rs, rhs_cs): (&[f32], usize, usize),
 ) {
     assert_eq!(dst.len(), m * n);
-    let work = m.saturating_mul(n).saturating_mul(k);
     if matmul_precision() == MatmulPrecision::Bf16 {
         // SAFETY: the caller vouches for the operands' strides.
         unsafe {
@@ -233,7 +237,7 @@ unsafe fn gemm_into(
                 accumulate,
                 (lhs, lhs_rs, lhs_cs),
                 (rhs, rhs_rs, rhs_cs),
-                work >= PARALLEL_THRESHOLD,
+                splits_across_threads((m, n, k)),
             )
         };
         return;
@@ -288,8 +292,7 @@ unsafe fn gemm_f32(
     (lhs, lhs_rs, lhs_cs): (&[f32], usize, usize),
     (rhs, rhs_rs, rhs_cs): (&[f32], usize, usize),
 ) {
-    let work = m.saturating_mul(n).saturating_mul(k);
-    let parallelism = if work >= PARALLEL_THRESHOLD {
+    let parallelism = if splits_across_threads((m, n, k)) {
         gemm::Parallelism::Rayon(0)
     } else {
         gemm::Parallelism::None
