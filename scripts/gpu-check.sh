@@ -85,7 +85,7 @@ done
 
 for config in $CONFIGS; do
   step 60 "$BUDGET" "$bin/bench" --device "$passed" --anchors "$PYTHON" --anchor-device "$TORCH_DEVICE" \
-    --anchor-root "$KIT/anchors" --anchor-scripts scripts/anchors \
+    --anchor-root "$KIT/anchors" --anchor-scripts experiments/anchors \
     train --threads 1 --configs "$config"
 done
 echo "== done in $SECONDS s"

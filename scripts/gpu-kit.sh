@@ -43,8 +43,8 @@ echo "== compressing the binaries (a few minutes)"
 tar -c -C "$KIT.new/bin" bench devices | xz -T2 --lzma2=preset=9,dict=256MiB > "$KIT.new/bin.tar.xz"
 rm -r "$KIT.new/bin"
 
-echo "== official QT and CORL's cql.py (scripts/anchors/sources.sh)"
-bash scripts/anchors/sources.sh "$KIT.new/anchors"
+echo "== official QT and CORL's cql.py (experiments/anchors/sources.sh)"
+bash experiments/anchors/sources.sh "$KIT.new/anchors"
 
 echo "== transformers 4.27.4 and huggingface_hub 0.13.4, installed as pure Python"
 site=$(mktemp -d)

@@ -1,8 +1,10 @@
 //! The qtbench suite's own library: what its binaries share beyond the envs, datasets and
-//! agent crates: `train`'s run, `bench`'s measurements (the loop every method shares), `ablate`'s tables, presets, run
-//! plan and report, and `--set` overrides. The binaries parse arguments and print.
+//! agent crates. `collect`'s run, `train`'s run (the loop every method shares), `bench`'s
+//! measurements, `ablate`'s tables, presets, run plan and report, and `--set` overrides. The
+//! binaries only parse arguments and call these.
 
 pub mod ablate;
 pub mod bench;
+pub mod collect;
 pub mod overrides;
 pub mod train;

@@ -1,7 +1,7 @@
 //! `ablate` end to end at the smoke preset: a whole table with every cell filled and a
 //! picture, and a run killed mid-way that completes on a rerun without redoing finished runs;
 //! `scripts/reproduce.sh`, which must name every table; and the tuning scripts
-//! (`scripts/tuning-*.sh`), whose runs must be named as `ablate curves` groups them and use only
+//! (`experiments/tuning-*.sh`), whose runs must be named as `ablate curves` groups them and use only
 //! tuning seeds.
 
 mod common;
@@ -261,13 +261,16 @@ fn reproduce_sh_runs_every_table() {
     );
 }
 
-/// A tuning script's `--list` (`scripts/tuning-*.sh`): every run is named as `ablate curves`
+/// A tuning script's `--list` (`experiments/tuning-*.sh`): every run is named as `ablate curves`
 /// groups it (`<dataset>-<variant>-s<seed>`, the variant saying what its flags do), trains on a
 /// dataset `collect` knows, and uses a tuning seed (100 and up), never one the reported tables
 /// use. Returns the run names.
 fn tuning_runs(script: &str) -> std::collections::BTreeSet<String> {
     let out = Command::new("bash")
-        .arg(format!("{}/scripts/{script}", env!("CARGO_MANIFEST_DIR")))
+        .arg(format!(
+            "{}/experiments/{script}",
+            env!("CARGO_MANIFEST_DIR")
+        ))
         .arg("--list")
         .output()
         .unwrap();
@@ -330,7 +333,7 @@ fn tuning_batch_sh_pairs_every_run_and_uses_only_tuning_seeds() {
     }
 }
 
-/// `scripts/diagnose-td3bc-alpha.sh` runs the quick tables' TD3+BC cell with and without its
+/// `experiments/diagnose-td3bc-alpha.sh` runs the quick tables' TD3+BC cell with and without its
 /// Q term on the six dense body datasets, each α 2.5 run beside the α 0 run of its dataset
 /// and seed.
 #[test]
@@ -354,7 +357,7 @@ fn tuning_curves_sh_names_its_runs_and_uses_only_tuning_seeds() {
     );
 }
 
-/// `scripts/tuning-quick-eta.sh` runs the quick preset's dense medium-replay cells as `ablate`
+/// `experiments/tuning-quick-eta.sh` runs the quick preset's dense medium-replay cells as `ablate`
 /// does (3000 steps, evaluated every 1500, 10 episodes, QT's critic 3×256): the paper's η,
 /// η 0.1 and DT on both bodies and three tuning seeds.
 #[test]
@@ -373,7 +376,7 @@ fn tuning_quick_eta_sh_runs_the_quick_cells_on_tuning_seeds() {
     let listing = Command::new("bash")
         .arg(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/scripts/tuning-quick-eta.sh"
+            "/experiments/tuning-quick-eta.sh"
         ))
         .arg("--list")
         .output()

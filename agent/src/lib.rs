@@ -3,57 +3,44 @@
 //!
 //! The agent knows environments only through [`qtbench_envs::Env`] and data only through
 //! [`qtbench_datasets::Dataset`].
+//!
+//! The crate is in layers, each depending only on those before it:
+//! [`runtime`] → [`ops`] → [`nets`] → [`optim`] → [`data`] → [`eval`] → [`methods`]
+//! (the workspace's `tests/module_graph.rs` checks it).
 
-pub mod allocator;
-pub mod attention;
-pub mod attention_softmax;
-pub mod batched_matmul;
-pub mod bf16_gemm;
-pub mod checkpoint;
-pub mod cql;
-pub mod critic;
-pub mod ctp;
-pub mod denormals;
-pub mod deterministic_actor;
-pub mod device_rng;
-pub mod devices;
-pub mod diagnostics;
-pub mod dropout;
+pub mod data;
 pub mod eval;
-mod field_check;
-pub mod fused;
-pub mod fused_adam;
-pub mod gaussian_actor;
-pub mod gpt_block;
-pub mod grad_clip;
-pub mod grad_sum;
-mod host_tensor;
-pub mod iql;
-pub mod layer_norm;
-pub mod linear;
-pub mod mish;
-pub mod mlp;
-pub mod precision;
-pub mod presets;
-pub mod qdt;
-pub mod qt;
-pub mod sampler;
-pub mod soft_update;
-pub mod tanh_gaussian;
-pub mod targets;
-pub mod td3_bc;
-pub mod threads;
-pub mod transitions;
-pub mod value_network;
+pub mod methods;
+pub mod nets;
+pub mod ops;
+pub mod optim;
+pub mod runtime;
+
+// The modules at their earlier, flat paths, so callers name them as before.
+pub use data::{sampler, transitions};
+pub use eval::diagnostics;
+pub use methods::{checkpoint, cql, iql, presets, qdt, qt, targets, td3_bc};
+pub use nets::{
+    attention, critic, ctp, deterministic_actor, gaussian_actor, gpt_block, mlp, tanh_gaussian,
+    value_network,
+};
+pub use ops::{
+    attention_softmax, batched_matmul, bf16_gemm, dropout, fused, layer_norm, linear, mish,
+    precision,
+};
+pub use optim::{fused_adam, grad_clip, grad_sum, soft_update};
+pub use runtime::{allocator, denormals, device_rng, devices, threads};
 
 pub use allocator::keep_freed_tensor_memory;
 pub use cql::{CqlConfig, CqlMetrics, CqlTrainer};
+pub use data::batch_tensors::BatchTensors;
 pub use deterministic_actor::{DeterministicActor, StatePolicy};
 pub use devices::DeviceChoice;
 pub use diagnostics::{CriticProbe, CriticReport};
+pub use eval::Selection;
 pub use eval::{evaluate, evaluate_actor, EvalConfig, EvalResult};
 pub use iql::{IqlConfig, IqlMetrics, IqlTrainer};
-pub use qt::{Method, QtConfig, QtTrainer, Selection, StepMetrics};
+pub use qt::{Method, QtConfig, QtTrainer, StepMetrics};
 pub use sampler::{SamplerConfig, StateNormalizer, WindowBatch, WindowSampler};
 pub use td3_bc::{Td3BcConfig, Td3BcMetrics, Td3BcTrainer};
 pub use threads::{on_tensor_threads, outside_tensor_threads};

@@ -308,9 +308,9 @@ fn cql_checkpoints_round_trip_and_resume_exactly() {
     for b in &batches[..2] {
         first.train_step(b);
     }
-    qtbench_agent::checkpoint::save_cql(&first, &"extra", &dir).unwrap();
+    qtbench_agent::checkpoint::save(&first, &"extra", &dir).unwrap();
     let (mut resumed, extra): (CqlTrainer, String) =
-        qtbench_agent::checkpoint::load_cql(&config, 1, 1, &device, &dir).unwrap();
+        qtbench_agent::checkpoint::load(&config, 1, 1, &device, &dir).unwrap();
     assert_eq!(extra, "extra");
     assert_eq!(resumed.step, 2);
     assert_eq!(resumed.log_alpha_prime.get(), first.log_alpha_prime.get());
@@ -323,7 +323,7 @@ fn cql_checkpoints_round_trip_and_resume_exactly() {
     assert_eq!(flat(&resumed.critic_target), flat(&straight.critic_target));
 
     // Another configuration refuses the checkpoint.
-    let err = qtbench_agent::checkpoint::load_cql::<String>(
+    let err = qtbench_agent::checkpoint::load::<String, _>(
         &config.with_cql_alpha(5.0),
         1,
         1,

@@ -3,12 +3,12 @@
 
 use burn::nn::LinearConfig;
 use burn::tensor::{Device, Distribution, Tensor};
-use qtbench_agent::attention::attention_bias;
 use qtbench_agent::attention_softmax::{attention_weights, attention_weights_by_tensor_ops};
 use qtbench_agent::fused::{fused_kernels, set_fused_kernels};
 use qtbench_agent::layer_norm::{layer_norm_by_tensor_ops, LayerNormConfig};
 use qtbench_agent::linear::linear;
 use qtbench_agent::mish::{mish, mish_by_tensor_ops};
+use qtbench_agent::ops::attention_mask::attention_bias;
 
 fn bits<const D: usize>(t: Tensor<D>) -> Vec<u32> {
     t.into_data()

@@ -68,9 +68,9 @@ fn iql_checkpoints_round_trip_and_resume_exactly() {
     for b in &batches[..3] {
         first.train_step(b);
     }
-    qtbench_agent::checkpoint::save_iql(&first, &"extra", &dir).unwrap();
+    qtbench_agent::checkpoint::save(&first, &"extra", &dir).unwrap();
     let (mut resumed, extra): (IqlTrainer, String) =
-        qtbench_agent::checkpoint::load_iql(&config, 1, 1, &device, &dir).unwrap();
+        qtbench_agent::checkpoint::load(&config, 1, 1, &device, &dir).unwrap();
     assert_eq!(extra, "extra");
     assert_eq!(resumed.step, 3);
     let after: Vec<_> = batches[3..].iter().map(|b| resumed.train_step(b)).collect();
@@ -83,7 +83,7 @@ fn iql_checkpoints_round_trip_and_resume_exactly() {
     assert_eq!(flat(&resumed.value), flat(&straight.value));
 
     let err =
-        qtbench_agent::checkpoint::load_iql::<String>(&config.with_beta(1.0), 1, 1, &device, &dir)
+        qtbench_agent::checkpoint::load::<String, _>(&config.with_beta(1.0), 1, 1, &device, &dir)
             .err()
             .unwrap();
     assert!(err.to_string().contains("different configuration"), "{err}");

@@ -56,9 +56,9 @@ fn td3bc_checkpoints_round_trip_and_resume_exactly() {
     for b in &batches[..3] {
         first.train_step(b);
     }
-    qtbench_agent::checkpoint::save_td3bc(&first, &"extra", &dir).unwrap();
+    qtbench_agent::checkpoint::save(&first, &"extra", &dir).unwrap();
     let (mut resumed, extra): (Td3BcTrainer, String) =
-        qtbench_agent::checkpoint::load_td3bc(&config, 1, 1, &device, &dir).unwrap();
+        qtbench_agent::checkpoint::load(&config, 1, 1, &device, &dir).unwrap();
     assert_eq!(extra, "extra");
     assert_eq!(resumed.step, 3);
     let after: Vec<_> = batches[3..].iter().map(|b| resumed.train_step(b)).collect();
@@ -70,15 +70,10 @@ fn td3bc_checkpoints_round_trip_and_resume_exactly() {
     assert_eq!(flat(&resumed.actor_target), flat(&straight.actor_target));
     assert_eq!(flat(&resumed.critic_target), flat(&straight.critic_target));
 
-    let err = qtbench_agent::checkpoint::load_td3bc::<String>(
-        &config.with_alpha(1.0),
-        1,
-        1,
-        &device,
-        &dir,
-    )
-    .err()
-    .unwrap();
+    let err =
+        qtbench_agent::checkpoint::load::<String, _>(&config.with_alpha(1.0), 1, 1, &device, &dir)
+            .err()
+            .unwrap();
     assert!(err.to_string().contains("different configuration"), "{err}");
 }
 

@@ -189,7 +189,7 @@ fn checkpoints_round_trip_and_resume_exactly() {
 
     // A checkpoint from another configuration is refused.
     let other = config.clone().with_hidden(16);
-    let err = checkpoint::load::<String>(&other, 3, 2, &device, &path)
+    let err = checkpoint::load::<String, _>(&other, 3, 2, &device, &path)
         .err()
         .unwrap();
     assert!(err.to_string().contains("different configuration"), "{err}");
@@ -228,7 +228,7 @@ fn a_damaged_checkpoint_is_an_error_naming_the_file_never_a_resume_from_altered_
         }
         std::fs::write(file, &damaged).unwrap();
         let name = file.file_name().unwrap().to_string_lossy().into_owned();
-        match checkpoint::load::<String>(&config, 3, 2, &device, &path) {
+        match checkpoint::load::<String, _>(&config, 3, 2, &device, &path) {
             Err(e) => {
                 let text = e.to_string();
                 assert!(
@@ -247,7 +247,7 @@ fn a_damaged_checkpoint_is_an_error_naming_the_file_never_a_resume_from_altered_
         std::fs::write(file, &original).unwrap();
     }
     // Undamaged again, it loads.
-    checkpoint::load::<String>(&config, 3, 2, &device, &path).unwrap();
+    checkpoint::load::<String, _>(&config, 3, 2, &device, &path).unwrap();
 }
 
 #[test]

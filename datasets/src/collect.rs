@@ -6,36 +6,21 @@
 
 use std::path::PathBuf;
 
-use qtbench_envs::{make_maze2d, EnvError};
+use qtbench_envs::make_maze2d;
 use serde::{Deserialize, Serialize};
 
 use crate::format::{
-    DatasetError, GeneratorInfo, Manifest, TrajectorySplit, Transitions, FORMAT_VERSION,
+    GeneratorInfo, Manifest, RewardRelabel, TrajectorySplit, Transitions, FORMAT_VERSION,
     LOCOMOTION_GENERATOR, MAZE2D_GENERATOR,
 };
+use crate::ids::{CollectError, DELAYED_SUFFIX};
 use crate::locomotion::{
     behaviour_policies, collect_locomotion, ArsProgress, LocomotionCollectConfig,
     LocomotionDatasetId,
 };
 use crate::maze2d::{collect_maze2d, Maze2dCollectConfig};
 use crate::reference::reference_scores;
-use crate::relabel::{relabel_delayed, RewardRelabel};
-
-/// Suffix of delayed-reward dataset ids.
-pub const DELAYED_SUFFIX: &str = "-delayed";
-
-/// Why a dataset could not be collected.
-#[derive(Debug, thiserror::Error)]
-pub enum CollectError {
-    #[error("unknown dataset id `{id}`; known ids: {}", dataset_ids().join(", "))]
-    UnknownDataset { id: String },
-    #[error(transparent)]
-    Env(#[from] EnvError),
-    #[error(transparent)]
-    Dataset(#[from] DatasetError),
-    #[error("{env}: replaying the cached ARS run did not end on its medium checkpoint (iteration {iteration}); the policy cache is stale: delete it and collect again")]
-    ReplayDiverged { env: String, iteration: usize },
-}
+use crate::relabel::relabel_delayed;
 
 /// User-facing knobs of `collect`; everything else comes from the dataset id.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -65,16 +50,6 @@ pub enum CollectProgress {
     },
     /// Recording transitions.
     Collecting { done: usize, total: usize },
-}
-
-/// Every dataset id `collect` knows, in a stable order.
-pub fn dataset_ids() -> Vec<String> {
-    let mut ids: Vec<String> = qtbench_envs::ids()
-        .into_iter()
-        .filter(|id| id.starts_with("maze2d-"))
-        .collect();
-    ids.extend(crate::locomotion::dataset_ids());
-    ids
 }
 
 fn unknown(id: &str) -> CollectError {

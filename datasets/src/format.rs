@@ -156,6 +156,18 @@ impl GeneratorInfo {
     }
 }
 
+/// How the stored rewards relate to the environment's.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardRelabel {
+    /// As the environment gave them.
+    #[default]
+    None,
+    /// Decision Transformer's delayed mode: per episode (split at terminals and timeouts) the
+    /// last reward is the episode's total and the others are 0.
+    Delayed,
+}
+
 /// Contents of `manifest.json`. Sealed with the sha256 of its own content
 /// ([`Manifest::sealed`]) and refusing fields it does not know, so a damaged manifest (a flipped
 /// digit in a reference score would silently rescale every normalised score) is an error.
@@ -181,7 +193,7 @@ pub struct Manifest {
     pub reference_scores: ReferenceScores,
     /// Relabelling applied to the rewards after collection (absent in older manifests: none).
     #[serde(default)]
-    pub reward_relabel: crate::relabel::RewardRelabel,
+    pub reward_relabel: RewardRelabel,
     pub data_file: String,
     pub sha256: String,
     pub created_by: String,

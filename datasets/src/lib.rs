@@ -5,19 +5,20 @@
 
 pub mod collect;
 pub mod format;
+pub mod ids;
 pub mod locomotion;
 pub mod maze2d;
 #[cfg(feature = "rerun")]
 pub mod record;
 pub mod reference;
 pub mod relabel;
+pub mod rollouts;
 
-pub use collect::{
-    collect, dataset_ids, default_transitions, CollectError, CollectOptions, CollectProgress,
-};
+pub use collect::{collect, default_transitions, CollectOptions, CollectProgress};
 pub use format::{
-    load, load_manifest, save, Dataset, DatasetError, Manifest, ReferenceScores, TrajectorySplit,
-    Transitions,
+    load, load_manifest, save, Dataset, DatasetError, Manifest, ReferenceScores, RewardRelabel,
+    TrajectorySplit, Transitions,
 };
+pub use ids::{dataset_ids, CollectError, DELAYED_SUFFIX};
 pub use reference::{normalized_score, reference_scores, reference_scores_with_cache};
-pub use relabel::{relabel_delayed, RewardRelabel};
+pub use relabel::relabel_delayed;

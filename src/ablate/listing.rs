@@ -6,35 +6,37 @@ use std::path::Path;
 use anyhow::{anyhow, Result};
 use qtbench_datasets::format::write_atomic;
 
-use crate::ablate::report::RunRecord;
+use crate::ablate::report::{read_records, RunRecord};
 use crate::ablate::runner::{self, current_records};
 use crate::ablate::{self as plan, Preset, Table, PRESET_NAMES, TABLE_NAMES};
 
-/// finished runs when there are some, else as measured on this 2-core machine on 2026-12-15
-/// (small network, one job: QT ≈ 15, DT and BC ≈ 28 steps/s on maze2d-medium; CQL ≈ 130;
-/// on 2026-12-21 IQL ≈ 700 and TD3+BC ≈ 1000 at batch 64, evaluations included; paper network
-/// ≈ 8× slower).
-pub(crate) fn steps_per_second(method: &str, network: &str, records: &[RunRecord]) -> f64 {
+/// Training steps per second of `method` on `network`: the mean over `records` (the table's
+/// own finished runs, else every finished run under the results directory) that ran it; `None`
+/// when no run of it has finished anywhere, so `list` says "unknown" instead of guessing.
+pub(crate) fn steps_per_second(method: &str, network: &str, records: &[RunRecord]) -> Option<f64> {
     let measured: Vec<f64> = records
         .iter()
         .filter(|r| r.method == method && r.preset.network == network && r.wall_seconds > 0.0)
         .map(|r| r.preset.schedule(method).steps as f64 / r.wall_seconds)
         .collect();
-    if !measured.is_empty() {
-        return measured.iter().sum::<f64>() / measured.len() as f64;
+    (!measured.is_empty()).then(|| measured.iter().sum::<f64>() / measured.len() as f64)
+}
+
+/// Every readable record under `results` (`<results>/<table>/<preset>/*.json`), for speeds
+/// where a table has no finished run of its own.
+fn all_records(results: &Path) -> Vec<RunRecord> {
+    let mut records = Vec::new();
+    for table in TABLE_NAMES {
+        let Ok(presets) = std::fs::read_dir(results.join(table)) else {
+            continue;
+        };
+        let mut dirs: Vec<_> = presets.filter_map(|e| e.ok().map(|e| e.path())).collect();
+        dirs.sort();
+        for dir in dirs.iter().filter(|d| d.is_dir()) {
+            records.extend(read_records(dir).unwrap_or_default());
+        }
     }
-    let small = match method {
-        "qt" => 15.0,
-        "cql" => 130.0,
-        "iql" => 700.0,
-        "td3bc" => 1000.0,
-        _ => 28.0,
-    };
-    if network == "paper" {
-        small / 8.0
-    } else {
-        small
-    }
+    records
 }
 
 /// Estimated seconds of one run of `cell` on one job. A QDT cell adds its CQL stage unless
@@ -44,16 +46,19 @@ pub(crate) fn run_seconds(
     cell: &plan::Cell,
     preset: &Preset,
     records: &[RunRecord],
-) -> f64 {
+    elsewhere: &[RunRecord],
+) -> Option<f64> {
     let own = |method: &str| {
-        preset.schedule(method).steps as f64 / steps_per_second(method, &preset.network, records)
+        let rate = steps_per_second(method, &preset.network, records)
+            .or_else(|| steps_per_second(method, &preset.network, elsewhere))?;
+        Some(preset.schedule(method).steps as f64 / rate)
     };
     let shared_stage = table
         .cells
         .iter()
         .any(|c| c.method == "cql" && c.dataset == cell.dataset);
     match cell.method.as_str() {
-        "qdt" if !shared_stage => own("qdt") + own("cql"),
+        "qdt" if !shared_stage => Some(own("qdt")? + own("cql")?),
         method => own(method),
     }
 }
@@ -62,6 +67,7 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
     println!("preset {}: {}", preset.name, serde_json::to_string(preset)?);
     println!("presets: {}", PRESET_NAMES.join(", "));
     println!("budget rule: {}", preset.budget_description());
+    let elsewhere = all_records(results);
     for name in TABLE_NAMES {
         if only.is_some_and(|o| o != name) {
             continue;
@@ -69,9 +75,10 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
         let table = plan::table(name).map_err(|e| anyhow!(e))?;
         let runs = plan::plan(&table, preset);
         let records = current_records(&plan::table_dir(results, &table, preset), &table, preset)?;
-        let seconds =
-            |run: &plan::Run| run_seconds(&table, &table.cells[run.cell], preset, &records);
-        let total: f64 = runs.iter().map(seconds).sum();
+        let seconds = |run: &plan::Run| {
+            run_seconds(&table, &table.cells[run.cell], preset, &records, &elsewhere)
+        };
+        let total: Option<f64> = runs.iter().map(seconds).sum();
         let shared = runner::shared_records(results, &table, preset)?;
         let finished = |run: &plan::Run| {
             let cell = &table.cells[run.cell];
@@ -89,7 +96,7 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
             .collect();
         println!(
             "\n{name}: {}\n  {} rows × {} columns = {} cells, {} runs at this preset ({} finished, {} to copy \
-             from other tables' identical runs), about {:.1} h on one job; {:.1} h for the {} runs left",
+             from other tables' identical runs), {} on one job; {} for the {} runs left",
             table.title,
             table.rows.len(),
             table.columns.len(),
@@ -97,9 +104,14 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
             runs.len(),
             records.len(),
             copies,
-            total / 3600.0,
+            hours(total, "about "),
             // Folded from +0: an empty `sum` of f64 is −0.0, printed "-0.0 h".
-            left.iter().map(|r| seconds(r)).fold(0.0, |sum, s| sum + s) / 3600.0,
+            hours(
+                left.iter()
+                    .map(|r| seconds(r))
+                    .try_fold(0.0, |sum, s| Some(sum + s?)),
+                ""
+            ),
             left.len()
         );
         let mut methods: Vec<&str> = Vec::new();
@@ -115,20 +127,22 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
                     table.cells.iter().filter(|c| c.method == method).collect();
                 let mean = cells
                     .iter()
-                    .map(|c| run_seconds(&table, c, preset, &records))
-                    .sum::<f64>()
-                    / cells.len() as f64;
+                    .map(|c| run_seconds(&table, c, preset, &records, &elsewhere))
+                    .sum::<Option<f64>>()
+                    .map(|s| s / cells.len() as f64);
                 let schedule = preset.schedule(method);
                 let stage = if method == "qdt" {
                     format!(" + CQL stage {}", preset.cql_stage_schedule().steps)
                 } else {
                     String::new()
                 };
+                let cost = mean.map_or("time unknown: no finished run".into(), |s| {
+                    format!("≈ {s:.0} s a run")
+                });
                 format!(
-                    "{} {} steps{stage} (≈ {:.0} s a run)",
+                    "{} {} steps{stage} ({cost})",
                     method.to_uppercase(),
                     schedule.steps,
-                    mean
                 )
             })
             .collect();
@@ -154,6 +168,14 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
         }
     }
     Ok(())
+}
+
+/// `seconds` as hours, or "unknown time" where some method has no finished run to time.
+fn hours(seconds: Option<f64>, prefix: &str) -> String {
+    seconds.map_or(
+        "unknown time (no finished run of some method)".into(),
+        |s| format!("{prefix}{:.1} h", s / 3600.0),
+    )
 }
 
 /// DIR/curves.md and DIR/curves-<dataset>.svg from the `train` runs under DIR.

@@ -62,21 +62,9 @@ pub struct Schedule {
 
 /// The preset called `name`.
 ///
-/// `quick` was chosen on tuning seeds 100–102 (`results/tuning/`, small preset): on
-/// maze2d-medium QT led DT by 33.6 to 10.5 at 3000 steps and by 34.9 to 11.3 at 5000, so 3000
-/// steps keep the ordering at 60 % of the cost; maze returns are bimodal (462–580 or 0), so
-/// 50 evaluation episodes per maze; 200k transitions per maze (every maze's data still
-/// covers its cells) instead of D4RL's 1–4M. On the locomotion bodies QT's critic is 3×256
-/// instead of the small preset's 3×64 (tuning seeds 100–102, hopper-like medium-replay, η 3:
-/// at 3×64 the critic over-estimated the Monte-Carlo return by +118/+312/+15 and QT ended at
-/// 11.8 ± 10.8 after 5k steps, 6.5 ± 2.1 at 3k; at 3×256 by +16/+7/+9, ending at 24.5 ± 4.8,
-/// 12.5 ± 9.1 at 3k; DT 27.7 ± 2.4). 256 is the official critic width at paper size.
-///
-/// Its η on the dense bodies is 0.1 instead of the paper's (hopper 3, walker2d 2): on the
-/// tuning seeds at this budget (`scripts/tuning-quick-eta.sh`, 3000 steps, critic 3×256, last
-/// evaluation) QT scored 24.4 ± 5.2 at η 0.1 against 10.8 ± 9.8 at η 3 on hopper-like
-/// medium-replay, and 26.5 ± 2.3 against 7.9 ± 4.2 at η 2 on walker2d-like medium-replay (DT:
-/// 30.8 ± 12.9 and 19.3 ± 1.9). The paper's η were tuned for 100k steps at paper size.
+/// `quick` was chosen on tuning seeds 100–102, which no reported table uses: its steps,
+/// evaluation episodes, data size, the bodies' critic width and the dense bodies' η, each with
+/// the measurement that decided it, are in docs/ablations.md#presets.
 pub fn preset(name: &str) -> Result<Preset, String> {
     match name {
         "smoke" => Ok(Preset {
@@ -187,9 +175,7 @@ impl Preset {
             flags.extend(["--set".to_string(), format!("critic_hidden={width}")]);
         }
         let has = |flag: &str| cell.args.iter().any(|a| *a == Arg::Plain(flag.into()));
-        let delayed = cell
-            .dataset
-            .ends_with(qtbench_datasets::collect::DELAYED_SUFFIX);
+        let delayed = cell.dataset.ends_with(qtbench_datasets::DELAYED_SUFFIX);
         if let Some(eta) = self.dense_locomotion_eta {
             if !delayed && !has("--eta") && !has("--no-train-q") {
                 flags.extend(["--eta".to_string(), eta.to_string()]);

@@ -7,7 +7,7 @@ use anyhow::Result;
 
 #[cfg(feature = "rerun")]
 use crate::ablate as plan;
-use crate::ablate::cli::Options;
+use crate::ablate::options::Options;
 #[cfg(feature = "rerun")]
 use crate::ablate::report::RunRecord;
 #[cfg(feature = "rerun")]

@@ -336,39 +336,57 @@ fn part_average(rows: &[String], value: impl Fn(&str) -> Option<f64>) -> Option<
         .map(|v| v.iter().sum::<f64>() / v.len() as f64)
 }
 
-/// The CSV report: one line per cell.
+/// The CSV report: one line per cell, quoted by the `csv` crate where a field needs it.
 pub fn csv(table: &Table, preset: &Preset, records: &[RunRecord]) -> String {
-    let mut out = String::from(
-        "table,preset,row,column,seeds,last_mean,last_stderr,best_mean,best_stderr,paper,wall_seconds\n",
-    );
+    let mut out = csv::Writer::from_writer(Vec::new());
+    let header = [
+        "table",
+        "preset",
+        "row",
+        "column",
+        "seeds",
+        "last_mean",
+        "last_stderr",
+        "best_mean",
+        "best_stderr",
+        "paper",
+        "wall_seconds",
+    ];
+    out.write_record(header).expect("writing to memory");
     for cell in &table.cells {
         let paper = cell.paper.map_or(String::new(), |p| p.to_string());
-        match cell_stats(records, &cell.row, &cell.column) {
-            Some(s) => out.push_str(&format!(
-                "{},{},{},{},{},{},{},{},{},{},{:.1}\n",
-                table.name,
-                preset.name,
-                cell.row,
-                cell.column,
-                s.seeds
-                    .iter()
-                    .map(u64::to_string)
-                    .collect::<Vec<_>>()
-                    .join(" "),
-                s.last_mean,
-                s.last_stderr,
-                s.best_mean,
-                s.best_stderr,
-                paper,
-                s.wall_seconds
-            )),
-            None => out.push_str(&format!(
-                "{},{},{},{},,,,,,{paper},\n",
-                table.name, preset.name, cell.row, cell.column
-            )),
-        }
+        let (seeds, last_mean, last_stderr, best_mean, best_stderr, wall) =
+            match cell_stats(records, &cell.row, &cell.column) {
+                Some(s) => (
+                    s.seeds
+                        .iter()
+                        .map(u64::to_string)
+                        .collect::<Vec<_>>()
+                        .join(" "),
+                    s.last_mean.to_string(),
+                    s.last_stderr.to_string(),
+                    s.best_mean.to_string(),
+                    s.best_stderr.to_string(),
+                    format!("{:.1}", s.wall_seconds),
+                ),
+                None => Default::default(),
+            };
+        out.write_record([
+            table.name,
+            &preset.name,
+            &cell.row,
+            &cell.column,
+            &seeds,
+            &last_mean,
+            &last_stderr,
+            &best_mean,
+            &best_stderr,
+            &paper,
+            &wall,
+        ])
+        .expect("writing to memory");
     }
-    out
+    String::from_utf8(out.into_inner().expect("writing to memory")).expect("UTF-8 fields")
 }
 
 /// One bar per (row, column): a mean and, for qtbench's panel, its standard error.
@@ -503,6 +521,36 @@ fn draw_panel<DB: plotters::prelude::DrawingBackend>(
         }
     }
     Ok(())
+}
+
+/// A record of `row`, `column` and `seed` of `table` at `p`, scoring 0, for tests.
+#[cfg(test)]
+pub(crate) fn record_of(
+    table: &Table,
+    row: &str,
+    column: &str,
+    seed: u64,
+    p: &Preset,
+) -> RunRecord {
+    let cell = table.cell(row, column).unwrap();
+    RunRecord {
+        table: table.name.into(),
+        row: row.into(),
+        column: column.into(),
+        method: cell.method.clone(),
+        dataset: cell.dataset.clone(),
+        dataset_sha256: "0".into(),
+        seed,
+        preset: p.clone(),
+        git_revision: "test".into(),
+        last: 0.0,
+        best: 0.0,
+        wall_seconds: 1.0,
+        train_result: serde_json::Value::Null,
+        run_key: None,
+        shared_from: None,
+        sha256: None,
+    }
 }
 
 #[cfg(test)]
@@ -744,5 +792,29 @@ mod tests {
         };
         fs::write(&path, serde_json::to_vec(&unsealed).unwrap()).unwrap();
         assert_eq!(read_records(dir.path()).unwrap(), vec![unsealed]);
+    }
+
+    /// A row name with a comma ("1 BC, no Q") stays one field: every line reads back with the
+    /// header's field count and the table's own row and column names.
+    #[test]
+    fn csv_quotes_a_row_name_with_a_comma() {
+        let t = table("components").unwrap();
+        let p = preset("quick").unwrap();
+        assert!(
+            t.cells.iter().any(|c| c.row.contains(',')),
+            "a row name with a comma"
+        );
+        let text = csv(&t, &p, &[]);
+        let mut reader = csv::Reader::from_reader(text.as_bytes());
+        let width = reader.headers().unwrap().len();
+        let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
+        assert_eq!(rows.len(), t.cells.len());
+        for (row, cell) in rows.iter().zip(&t.cells) {
+            assert_eq!(row.len(), width, "{row:?}");
+            assert_eq!(
+                (&row[2], &row[3]),
+                (cell.row.as_str(), cell.column.as_str())
+            );
+        }
     }
 }

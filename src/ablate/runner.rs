@@ -13,7 +13,7 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use qtbench_agent::DeviceChoice;
 use qtbench_datasets::format::write_atomic;
 
-use crate::ablate::cli::Options;
+use crate::ablate::options::Options;
 use crate::ablate::queue::{RunQueue, StageKey, Staged};
 use crate::ablate::report::{self, RunRecord};
 use crate::ablate::{self as plan, Preset, Run, Table};
@@ -662,4 +662,81 @@ pub(crate) fn write_report(results: &Path, table: &Table, preset: &Preset) -> Re
             .join(", ")
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ablate::plan::{is_current, plan, table_dir, Run};
+    use crate::ablate::presets::preset;
+    use crate::ablate::report::{self, record_of, RunRecord};
+    use crate::ablate::tables::table;
+
+    #[test]
+    fn a_run_another_table_trained_with_the_same_key_is_copied_not_trained_again() {
+        let results = tempfile::tempdir().unwrap();
+        let quick = preset("quick").unwrap();
+        let stitching = table("stitching").unwrap();
+        let main = table("main").unwrap();
+        let stitching_dir = table_dir(results.path(), &stitching, &quick);
+        std::fs::create_dir_all(&stitching_dir).unwrap();
+        let write = |record: RunRecord, stem: &str| {
+            let path = stitching_dir.join(format!("{stem}.json"));
+            std::fs::write(path, serde_json::to_vec(&record.sealed()).unwrap()).unwrap();
+        };
+        let mut trained = record_of(&stitching, "umaze", "QT", 0, &quick);
+        trained.last = 42.0;
+        write(trained, "umaze--QT-s0");
+        // A stitching record of other settings is not this run.
+        let mut stale = record_of(&stitching, "medium", "QT", 0, &quick);
+        stale.run_key = Some("--method qt --steps 1".into());
+        write(stale, "medium--QT-s0");
+        let main_dir = table_dir(results.path(), &main, &quick);
+        std::fs::create_dir_all(&main_dir).unwrap();
+        let pending: Vec<Run> = plan(&main, &quick)
+            .into_iter()
+            .filter(|r| r.seed == 0 && main.cells[r.cell].dataset.starts_with("maze2d-"))
+            .collect();
+        let before = pending.len();
+        assert_eq!(before, 3 * 7);
+        let (left, adopted) =
+            adopt_shared(results.path(), &main_dir, &main, &quick, pending).unwrap();
+        assert_eq!((left.len(), adopted), (before - 1, 1));
+        let stem = |r: &Run| r.stem(&main);
+        assert!(left.iter().all(|r| stem(r) != "maze2d-umaze--QT-s0"));
+        assert!(left.iter().any(|r| stem(r) == "maze2d-medium--QT-s0"));
+        let copied = report::read_records(&main_dir).unwrap();
+        assert_eq!(copied.len(), 1);
+        let copy = &copied[0];
+        assert_eq!(
+            (copy.row.as_str(), copy.column.as_str(), copy.last),
+            ("maze2d-umaze", "QT", 42.0)
+        );
+        assert_eq!(copy.table, "main");
+        assert_eq!(copy.shared_from.as_deref(), Some("stitching/umaze/QT"));
+        assert!(is_current(copy, &main, &quick));
+        // The other seeds of that cell, and the same cell at another preset, are not shared.
+        let seed1 = vec![Run {
+            cell: main
+                .cells
+                .iter()
+                .position(|c| c.row == "maze2d-umaze" && c.column == "QT")
+                .unwrap(),
+            seed: 1,
+        }];
+        let (left, adopted) =
+            adopt_shared(results.path(), &main_dir, &main, &quick, seed1).unwrap();
+        assert_eq!((left.len(), adopted), (1, 0));
+        let longer = quick
+            .clone()
+            .with_overrides(&["steps=5000".into()])
+            .unwrap();
+        let seed0 = vec![Run {
+            cell: left[0].cell,
+            seed: 0,
+        }];
+        let (left, adopted) =
+            adopt_shared(results.path(), &main_dir, &main, &longer, seed0).unwrap();
+        assert_eq!((left.len(), adopted), (1, 0));
+    }
 }

@@ -1,4 +1,4 @@
-//! The reference harnesses of scripts/anchors/, run beside each measurement.
+//! The reference harnesses of experiments/anchors/, run beside each measurement.
 
 use std::path::PathBuf;
 
@@ -13,7 +13,7 @@ pub(crate) fn number(value: &serde_json::Value, script: &str, field: &str) -> Re
         .with_context(|| format!("anchor {script}: no `{field}` in {value}"))
 }
 
-/// The reference harnesses of scripts/anchors/, run with the given Python.
+/// The reference harnesses of experiments/anchors/, run with the given Python.
 pub(crate) struct Anchors {
     python: PathBuf,
     scripts: PathBuf,
@@ -39,8 +39,9 @@ impl Anchors {
             Some(rest) => PathBuf::from(std::env::var("HOME")?).join(rest),
             None => PathBuf::from(root),
         };
-        let scripts = scripts
-            .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/anchors"));
+        let scripts = scripts.unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("experiments/anchors")
+        });
         anyhow::ensure!(
             scripts.join("qt_step.py").exists(),
             "no anchor harnesses in {} (--anchor-scripts names another folder)",

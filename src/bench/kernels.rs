@@ -9,7 +9,6 @@ use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
-use qtbench_agent::attention::attention_bias;
 use qtbench_agent::attention_softmax::{attention_weights, attention_weights_by_tensor_ops};
 use qtbench_agent::bf16_gemm;
 use qtbench_agent::dropout::DropoutRng;
@@ -18,6 +17,7 @@ use qtbench_agent::layer_norm::{layer_norm_by_tensor_ops, LayerNorm, LayerNormCo
 use qtbench_agent::linear::linear;
 use qtbench_agent::mish::{mish, mish_by_tensor_ops};
 use qtbench_agent::mlp::{Mlp, MlpConfig};
+use qtbench_agent::ops::attention_mask::attention_bias;
 use qtbench_agent::precision::{set_matmul_precision, MatmulPrecision};
 
 /// Rounds of the interleaved comparison (the VMs drift within minutes; a round's ratio is its own).

@@ -21,18 +21,18 @@ use measure::{bench_envs, bench_eval, bench_train, train_one, Baselines};
 /// Measure qtbench's throughput on this machine.
 ///
 /// With `--anchors PYTHON` each measurement is interleaved with the reference implementation's
-/// (scripts/anchors/: the official QT step, CORL's CQL step, Gymnasium / MuJoCo loops), twice,
+/// (experiments/anchors/: the official QT step, CORL's CQL step, Gymnasium / MuJoCo loops), twice,
 /// and only those same-run ratios are printed; without it the figures are absolute.
 #[derive(Debug, Parser)]
 #[command(version, about, long_about)]
 pub struct Args {
-    /// A Python with the anchors' packages (see scripts/anchors/setup.sh).
+    /// A Python with the anchors' packages (see experiments/anchors/setup.sh).
     #[arg(long, global = true, value_name = "PYTHON")]
     pub anchors: Option<PathBuf>,
     /// Where setup.sh put the QT and CORL checkouts.
     #[arg(long, global = true, default_value = "~/.cache/qtbench-anchors")]
     pub anchor_root: String,
-    /// The anchor harnesses (default: this checkout's scripts/anchors, as built); for a
+    /// The anchor harnesses (default: this checkout's experiments/anchors, as built); for a
     /// binary run away from its checkout, e.g. on a GPU machine.
     #[arg(long, global = true, value_name = "DIR")]
     pub anchor_scripts: Option<PathBuf>,

@@ -265,73 +265,89 @@ pub(crate) fn config_from(args: &Args, manifest: &Manifest) -> Result<QtConfig> 
     Ok(config.normalized())
 }
 
-/// CQL's configuration: CORL's defaults for the dataset (maze2d: the Lagrange version), the
-/// preset's sizes, then the flags that apply to it. QT-only flags are refused.
+/// What the transition methods' configurations (CQL, TD3+BC, IQL) share, so one builder,
+/// [`transition_config`], serves all three.
+pub(crate) trait TransitionConfig: Serialize + DeserializeOwned + Sized {
+    fn seeded(self, seed: u64) -> Self;
+    fn sized(self, hidden: usize, batch_size: usize) -> Self;
+    fn steps(self, steps: usize) -> Self;
+    fn batch(self, batch_size: usize) -> Self;
+    fn check(&self) -> Result<(), String>;
+}
+
+/// The builders burn's `Config` derive gives every one of them.
+macro_rules! transition_config {
+    ($($config:ty),*) => {$(
+        impl TransitionConfig for $config {
+            fn seeded(self, seed: u64) -> Self {
+                self.with_seed(seed)
+            }
+            fn sized(self, hidden: usize, batch_size: usize) -> Self {
+                self.with_hidden(hidden).with_batch_size(batch_size)
+            }
+            fn steps(self, steps: usize) -> Self {
+                self.with_steps(steps)
+            }
+            fn batch(self, batch_size: usize) -> Self {
+                self.with_batch_size(batch_size)
+            }
+            fn check(&self) -> Result<(), String> {
+                self.validate()
+            }
+        }
+    )*};
+}
+transition_config!(CqlConfig, Td3BcConfig, IqlConfig);
+
+/// A transition method's configuration: the dataset's `defaults` (CORL's), the preset's sizes,
+/// then the flags that apply to it. When the run is this method's own (`own`: not QDT's CQL
+/// stage) the transformer's flags are refused and `--set` applies to it.
+fn transition_config<C: TransitionConfig>(
+    args: &Args,
+    defaults: C,
+    steps: Option<usize>,
+    own: bool,
+) -> Result<C> {
+    if own {
+        refuse_transformer_flags(args)?;
+    }
+    let mut config = defaults.seeded(args.seed);
+    config = match args.preset {
+        Preset::Paper => config,
+        Preset::Small => config.sized(64, 64).steps(5_000),
+    };
+    if let Some(v) = steps {
+        config = config.steps(v);
+    }
+    if let Some(v) = args.batch_size {
+        config = config.batch(v);
+    }
+    if own {
+        config = apply_overrides(config, &args.overrides)?;
+    }
+    config.check().map_err(invalid)?;
+    Ok(config)
+}
+
+/// CQL's configuration: CORL's defaults for the dataset (maze2d: the Lagrange version). For
+/// QDT's CQL stage `--set` overrides its DT, and the stage keeps the dataset's CQL settings.
 pub(crate) fn cql_config_from(
     args: &Args,
     manifest: &Manifest,
     steps: Option<usize>,
 ) -> Result<CqlConfig> {
-    if args.method == Algorithm::Cql {
-        refuse_transformer_flags(args)?;
-    }
-    let mut config = cql_hyperparameters(manifest).with_seed(args.seed);
-    config = match args.preset {
-        Preset::Paper => config,
-        Preset::Small => config.with_hidden(64).with_batch_size(64).with_steps(5_000),
-    };
-    if let Some(v) = steps {
-        config = config.with_steps(v);
-    }
-    if let Some(v) = args.batch_size {
-        config = config.with_batch_size(v);
-    }
-    // QDT's --set overrides its DT; the CQL stage keeps the dataset's CQL settings.
-    if args.method == Algorithm::Cql {
-        config = apply_overrides(config, &args.overrides)?;
-    }
-    config.validate().map_err(invalid)?;
-    Ok(config)
+    let own = args.method == Algorithm::Cql;
+    transition_config(args, cql_hyperparameters(manifest), steps, own)
 }
 
-/// TD3+BC's configuration: CORL's defaults, the preset's sizes, then the flags that apply to
-/// it. Transformer flags are refused.
+/// TD3+BC's configuration: CORL's defaults.
 pub(crate) fn td3bc_config_from(args: &Args, manifest: &Manifest) -> Result<Td3BcConfig> {
-    refuse_transformer_flags(args)?;
-    let mut config = td3bc_hyperparameters(manifest).with_seed(args.seed);
-    config = match args.preset {
-        Preset::Paper => config,
-        Preset::Small => config.with_hidden(64).with_batch_size(64).with_steps(5_000),
-    };
-    if let Some(v) = args.steps {
-        config = config.with_steps(v);
-    }
-    if let Some(v) = args.batch_size {
-        config = config.with_batch_size(v);
-    }
-    config = apply_overrides(config, &args.overrides)?;
-    config.validate().map_err(invalid)?;
-    Ok(config)
+    transition_config(args, td3bc_hyperparameters(manifest), args.steps, true)
 }
 
-/// IQL's configuration: CORL's configs for the dataset, the preset's sizes, then the flags that
-/// apply to it. Transformer flags are refused.
+/// IQL's configuration: CORL's configs for the dataset.
 pub(crate) fn iql_config_from(args: &Args, manifest: &Manifest) -> Result<IqlConfig> {
-    refuse_transformer_flags(args)?;
-    let mut config = iql_hyperparameters(manifest).with_seed(args.seed);
-    config = match args.preset {
-        Preset::Paper => config,
-        Preset::Small => config.with_hidden(64).with_batch_size(64).with_steps(5_000),
-    };
-    if let Some(v) = args.steps {
-        config = config.with_steps(v);
-    }
-    if let Some(v) = args.batch_size {
-        config = config.with_batch_size(v);
-    }
-    config = apply_overrides(config, &args.overrides)?;
-    config.validate().map_err(invalid)?;
-    Ok(config)
+    transition_config(args, iql_hyperparameters(manifest), args.steps, true)
 }
 
 /// A Markovian method (CQL, TD3+BC, IQL) refuses the transformer's flags by name.

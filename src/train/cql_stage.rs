@@ -14,8 +14,10 @@ use qtbench_datasets::format::{sha256_hex, write_atomic};
 use qtbench_datasets::Dataset;
 
 use super::args::{Algorithm, Args};
-use super::driver::{drive, resume_hint, start_summary, RunPlan, RunSummary};
-use super::learner::{CqlLearner, Learner};
+use super::driver::{drive, resume_hint, start_summary};
+use super::learner::{Learner, TransitionLearner};
+use super::plan::RunPlan;
+use super::summary::RunSummary;
 
 /// Policy actions per state in QDT's value estimate V(s) (Yamagata et al.: 10).
 pub(crate) const QDT_VALUE_SAMPLES: usize = 10;
@@ -80,7 +82,7 @@ pub(crate) fn cql_stage(
         eprintln!("CQL: reusing the finished run in {}", dir.display());
         return Ok((dir, summary));
     }
-    let (mut learner, resumed) = CqlLearner::open(
+    let (mut learner, resumed) = TransitionLearner::<CqlTrainer>::open(
         config,
         dataset,
         args.eval_episodes,
@@ -138,7 +140,7 @@ pub(crate) fn relabelled_returns(
         dataset.manifest.action_dim,
     );
     let (trainer, _): (CqlTrainer, RunSummary) =
-        checkpoint::load_cql(config, s, a, device, &stage.join("checkpoint"))
+        checkpoint::load(config, s, a, device, &stage.join("checkpoint"))
             .with_context(|| format!("loading the CQL stage in {}", stage.display()))?;
     let (actor, critic) = trainer.inference_models();
     let sampler = TransitionSampler::new(&dataset.transitions, config.delayed_reward);

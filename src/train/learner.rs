@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::Result;
 use burn::tensor::Device;
-use qtbench_agent::checkpoint;
+use qtbench_agent::checkpoint::{self, Checkpoint};
 use qtbench_agent::critic::TwinCritic;
 use qtbench_agent::gaussian_actor::GaussianActor;
 use qtbench_agent::presets::task_hyperparameters;
@@ -20,7 +20,7 @@ use qtbench_datasets::{Dataset, Manifest};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::driver::RunSummary;
+use super::summary::RunSummary;
 
 /// Dataset windows the critic report is computed on at every evaluation (the same ones
 /// throughout a run, and for every run on the same dataset).
@@ -322,34 +322,23 @@ impl TransitionData {
     }
 }
 
-/// What the loop needs from a trainer of single transitions (CQL, TD3+BC, IQL), so one
-/// [`TransitionLearner`] drives all three.
-pub(crate) trait TransitionTrainer: Sized {
-    type Config: Clone;
+/// What the loop needs from a trainer of single transitions (CQL, TD3+BC, IQL) beyond its
+/// checkpoint, so one [`TransitionLearner`] drives all three.
+pub(crate) trait TransitionTrainer: Checkpoint {
     type Metrics: serde::Serialize;
     type Actor: StatePolicy;
 
-    fn start(config: &Self::Config, state_dim: usize, action_dim: usize, device: &Device) -> Self;
-    fn load(
-        config: &Self::Config,
-        state_dim: usize,
-        action_dim: usize,
-        device: &Device,
-        dir: &Path,
-    ) -> Result<(Self, RunSummary), checkpoint::CheckpointError>;
-    fn save(&self, summary: &RunSummary, dir: &Path) -> Result<(), checkpoint::CheckpointError>;
     /// The data settings the transitions are read with: (delayed reward, discount, seed).
     fn data_settings(config: &Self::Config) -> (bool, f64, u64);
     /// A factor the dataset's rewards are scaled by before training, if the method scales them.
     fn reward_scale(_config: &Self::Config, _dataset: &Dataset) -> Option<f32> {
         None
     }
-    fn steps_done(&self) -> usize;
     fn batch_size(&self) -> usize;
-    fn train_step(&mut self, batch: &TransitionBatch) -> Self::Metrics;
+    fn train(&mut self, batch: &TransitionBatch) -> Self::Metrics;
     /// The progress bar's message and the recording's scalars for one step's metrics.
     fn describe(metrics: &Self::Metrics) -> (String, Vec<(&'static str, f64)>);
-    fn inference_models(&self) -> (Self::Actor, TwinCritic);
+    fn models(&self) -> (Self::Actor, TwinCritic);
 }
 
 /// A Markovian method on single transitions.
@@ -358,10 +347,6 @@ pub(crate) struct TransitionLearner<T: TransitionTrainer> {
     data: TransitionData,
     seed: u64,
 }
-
-pub(crate) type CqlLearner = TransitionLearner<CqlTrainer>;
-pub(crate) type Td3BcLearner = TransitionLearner<Td3BcTrainer>;
-pub(crate) type IqlLearner = TransitionLearner<IqlTrainer>;
 
 impl<T: TransitionTrainer> TransitionLearner<T> {
     pub(crate) fn open(
@@ -379,8 +364,8 @@ impl<T: TransitionTrainer> TransitionLearner<T> {
         let (trainer, summary) = resume_or_start(
             ckpt_dir,
             restart,
-            || T::load(config, s, a, device, ckpt_dir),
-            || T::start(config, s, a, device),
+            || checkpoint::load(config, s, a, device, ckpt_dir),
+            || T::fresh(config, s, a, device),
         )?;
         let (delayed_reward, discount, seed) = T::data_settings(config);
         let mut data =
@@ -401,16 +386,16 @@ impl<T: TransitionTrainer> TransitionLearner<T> {
 
 impl<T: TransitionTrainer> Learner for TransitionLearner<T> {
     fn step(&self) -> usize {
-        self.trainer.steps_done()
+        Checkpoint::step(&self.trainer)
     }
 
     fn train_step(&mut self) -> StepReport {
         let batch = self.data.batch(
             self.seed,
-            self.trainer.steps_done(),
+            Checkpoint::step(&self.trainer),
             self.trainer.batch_size(),
         );
-        let m = self.trainer.train_step(&batch);
+        let m = self.trainer.train(&batch);
         let (message, scalars) = T::describe(&m);
         StepReport {
             metrics: serde_json::to_value(&m).expect("serialisable"),
@@ -420,68 +405,35 @@ impl<T: TransitionTrainer> Learner for TransitionLearner<T> {
     }
 
     fn evaluate(&self, on_step: &mut dyn FnMut(usize, &[Vec<f32>])) -> Result<EvalResult> {
-        self.data
-            .evaluate(&self.trainer.inference_models().0, on_step)
+        self.data.evaluate(&self.trainer.models().0, on_step)
     }
 
     fn diagnose(&self) -> Option<Diagnostic> {
-        let (actor, critic) = self.trainer.inference_models();
+        let (actor, critic) = self.trainer.models();
         Some(self.data.diagnose(&actor, &critic))
     }
 
     fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()> {
-        Ok(self.trainer.save(summary, dir)?)
+        Ok(checkpoint::save(&self.trainer, summary, dir)?)
     }
 }
 
-/// The half of [`TransitionTrainer`] that is the same for every trainer here: its config's
-/// `delayed_reward`, `discount`, `seed` and `batch_size`, its `step` counter, its inherent
-/// `new`, `train_step` and `inference_models`, and its checkpoint functions.
-macro_rules! transition_trainer_plumbing {
-    ($load:path, $save:path) => {
-        fn start(config: &Self::Config, s: usize, a: usize, device: &Device) -> Self {
-            Self::new(config.clone(), s, a, device)
-        }
-        fn load(
-            config: &Self::Config,
-            s: usize,
-            a: usize,
-            device: &Device,
-            dir: &Path,
-        ) -> Result<(Self, RunSummary), checkpoint::CheckpointError> {
-            $load(config, s, a, device, dir)
-        }
-        fn save(
-            &self,
-            summary: &RunSummary,
-            dir: &Path,
-        ) -> Result<(), checkpoint::CheckpointError> {
-            $save(self, summary, dir)
-        }
-        fn data_settings(c: &Self::Config) -> (bool, f64, u64) {
-            (c.delayed_reward, c.discount, c.seed)
-        }
-        fn steps_done(&self) -> usize {
-            self.step
-        }
-        fn batch_size(&self) -> usize {
-            self.config.batch_size
-        }
-        fn train_step(&mut self, batch: &TransitionBatch) -> Self::Metrics {
-            Self::train_step(self, batch)
-        }
-        fn inference_models(&self) -> (Self::Actor, TwinCritic) {
-            Self::inference_models(self)
-        }
-    };
-}
-
 impl TransitionTrainer for CqlTrainer {
-    type Config = CqlConfig;
     type Metrics = CqlMetrics;
     type Actor = TanhGaussianActor;
 
-    transition_trainer_plumbing!(checkpoint::load_cql, checkpoint::save_cql);
+    fn data_settings(c: &CqlConfig) -> (bool, f64, u64) {
+        (c.delayed_reward, c.discount, c.seed)
+    }
+    fn batch_size(&self) -> usize {
+        self.config.batch_size
+    }
+    fn train(&mut self, batch: &TransitionBatch) -> Self::Metrics {
+        self.train_step(batch)
+    }
+    fn models(&self) -> (Self::Actor, TwinCritic) {
+        self.inference_models()
+    }
 
     fn describe(m: &CqlMetrics) -> (String, Vec<(&'static str, f64)>) {
         let message = format!(
@@ -510,11 +462,21 @@ impl TransitionTrainer for CqlTrainer {
 }
 
 impl TransitionTrainer for Td3BcTrainer {
-    type Config = Td3BcConfig;
     type Metrics = Td3BcMetrics;
     type Actor = DeterministicActor;
 
-    transition_trainer_plumbing!(checkpoint::load_td3bc, checkpoint::save_td3bc);
+    fn data_settings(c: &Td3BcConfig) -> (bool, f64, u64) {
+        (c.delayed_reward, c.discount, c.seed)
+    }
+    fn batch_size(&self) -> usize {
+        self.config.batch_size
+    }
+    fn train(&mut self, batch: &TransitionBatch) -> Self::Metrics {
+        self.train_step(batch)
+    }
+    fn models(&self) -> (Self::Actor, TwinCritic) {
+        self.inference_models()
+    }
 
     fn describe(m: &Td3BcMetrics) -> (String, Vec<(&'static str, f64)>) {
         let message = format!(
@@ -535,11 +497,21 @@ impl TransitionTrainer for Td3BcTrainer {
 
 /// IQL scales the rewards as CORL's config for the dataset says.
 impl TransitionTrainer for IqlTrainer {
-    type Config = IqlConfig;
     type Metrics = IqlMetrics;
     type Actor = GaussianActor;
 
-    transition_trainer_plumbing!(checkpoint::load_iql, checkpoint::save_iql);
+    fn data_settings(c: &IqlConfig) -> (bool, f64, u64) {
+        (c.delayed_reward, c.discount, c.seed)
+    }
+    fn batch_size(&self) -> usize {
+        self.config.batch_size
+    }
+    fn train(&mut self, batch: &TransitionBatch) -> Self::Metrics {
+        self.train_step(batch)
+    }
+    fn models(&self) -> (Self::Actor, TwinCritic) {
+        self.inference_models()
+    }
 
     fn reward_scale(config: &IqlConfig, dataset: &Dataset) -> Option<f32> {
         config

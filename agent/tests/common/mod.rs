@@ -39,7 +39,7 @@ pub fn act_of(
     device: &burn::tensor::Device,
 ) -> Vec<f32> {
     let (policy, _) = trainer.inference_models();
-    qtbench_agent::qt::BatchTensors::new(probe, device)
+    qtbench_agent::BatchTensors::new(probe, device)
         .predict_with(&policy)
         .into_data()
         .try_to_vec::<f32>()

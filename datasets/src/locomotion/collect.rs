@@ -11,9 +11,9 @@ use serde::{Deserialize, Serialize};
 use super::ars::{evaluate, train_ars, ArsConfig, ArsProgress, ArsRun};
 use super::levels::{Level, LocomotionDatasetId};
 use super::policy::LinearPolicy;
-use crate::collect::CollectError;
 use crate::format::{write_atomic, DatasetError, ReferenceScores, Transitions};
-use crate::reference::{random_policy_return, REFERENCE_EPISODES, REFERENCE_SEED};
+use crate::ids::CollectError;
+use crate::rollouts::{random_policy_return, REFERENCE_EPISODES, REFERENCE_SEED};
 
 /// Fraction of the way from the zero policy's return to the final return that makes "medium".
 pub const MEDIUM_FRACTION: f64 = 0.4;

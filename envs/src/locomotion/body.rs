@@ -84,7 +84,7 @@ impl PlanarBody {
             .num_internal_stabilization_iterations = settings.stabilization_iterations;
         // rapier 0.36 sweeps every fast-moving body for continuous collision unless this is 0.
         // The predicted contacts already catch the feet (the random-action tests give the same
-        // trajectories bit for bit with and without it), and the sweeps cost ≈ 10 % of a step.
+        // trajectories bit for bit with and without it), and the sweeps only cost time.
         world.integration_parameters.max_ccd_substeps = 0;
         let floor = ColliderBuilder::halfspace(rapier3d::na::Unit::new_unchecked(Vector::Z))
             .friction(morphology.floor_friction)

@@ -83,7 +83,7 @@ impl Maze2dEnv {
         // (≈ 5.24 m/s · dt), or a wall first touched mid-step is entered before it is seen.
         world.integration_parameters.normalized_prediction_distance = 2.0 * MAX_TRAVEL_PER_STEP;
         // Those speculative contacts already stop the ball at any speed the env allows, so
-        // rapier's CCD sweep only costs time (≈ 30 % of a step).
+        // rapier's CCD sweep only costs time (`bench envs` measures a step).
         world.integration_parameters.max_ccd_substeps = 0;
         // One voxel per wall cell: parry's voxel contacts know which faces are shared with a
         // neighbour, so a ball sliding along a straight wall never catches on the seams between

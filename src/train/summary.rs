@@ -1,0 +1,47 @@
+//! What `result.json` holds, and what a checkpoint carries between runs: shared by the loop
+//! that writes it and the learners and the CQL stage that read it.
+
+use qtbench_agent::precision::MatmulPrecision;
+use qtbench_agent::EvalResult;
+use serde::{Deserialize, Serialize};
+
+/// What `result.json` holds, and what a checkpoint carries between runs.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub(crate) struct RunSummary {
+    pub(crate) dataset: String,
+    pub(crate) env_id: String,
+    /// qt, dt, bc, cql, qdt, td3bc or iql.
+    pub(crate) method: Option<String>,
+    pub(crate) seed: u64,
+    pub(crate) steps: usize,
+    pub(crate) evaluations: Vec<(usize, EvalResult)>,
+    /// The last evaluation (the number to report).
+    pub(crate) last: Option<(usize, EvalResult)>,
+    /// The best evaluation over training (model selection on test returns, as the paper
+    /// reports it; labelled as such).
+    pub(crate) best: Option<(usize, EvalResult)>,
+    pub(crate) train_seconds: f64,
+    /// How the linear layers multiplied (absent: f32, as every run before bf16 existed).
+    #[serde(default, skip_serializing_if = "is_f32")]
+    pub(crate) matmul_precision: MatmulPrecision,
+}
+
+fn is_f32(precision: &MatmulPrecision) -> bool {
+    *precision == MatmulPrecision::F32
+}
+
+impl RunSummary {
+    /// Records the evaluation at `step`: the last one, the best so far (by normalised score,
+    /// the earlier on a tie), and the whole list.
+    pub(crate) fn record(&mut self, step: usize, result: EvalResult) {
+        let better = self
+            .best
+            .as_ref()
+            .is_none_or(|(_, b)| result.mean_normalized > b.mean_normalized);
+        if better {
+            self.best = Some((step, result.clone()));
+        }
+        self.last = Some((step, result.clone()));
+        self.evaluations.push((step, result));
+    }
+}
