@@ -25,7 +25,7 @@ pub enum CollectError {
 pub fn dataset_ids() -> Vec<String> {
     let mut ids: Vec<String> = qtbench_envs::ids()
         .into_iter()
-        .filter(|id| id.starts_with("maze2d-"))
+        .filter(|id| qtbench_envs::EnvFamily::is_maze(id))
         .collect();
     ids.extend(crate::locomotion::dataset_ids());
     ids

@@ -48,7 +48,7 @@ pub fn compute_reference_scores(
 ) -> Result<ReferenceScores, EnvError> {
     let mut env = make(env_id)?;
     let random = random_policy_return(env.as_mut(), episodes, seed)?;
-    let expert = if env_id.starts_with("maze2d-") {
+    let expert = if qtbench_envs::EnvFamily::is_maze(env_id) {
         maze2d_expert_return(env_id, episodes, seed)?
     } else {
         return Err(EnvError::UnknownId {

@@ -5,6 +5,7 @@
 
 pub mod delayed;
 pub mod env;
+pub mod family;
 pub mod locomotion;
 pub mod maze2d;
 pub mod registry;
@@ -13,4 +14,5 @@ pub mod rerun_scene;
 
 pub use delayed::DelayedReward;
 pub use env::{BoxSpace, Env, EnvError, Step};
+pub use family::{EnvFamily, MAZE2D_PREFIX};
 pub use registry::{base_ids, ids, make, make_locomotion, make_maze2d, spec, EnvSpec};

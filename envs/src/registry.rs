@@ -2,6 +2,7 @@
 
 use crate::delayed::{DelayedReward, DELAYED_SUFFIX};
 use crate::env::{Env, EnvError};
+use crate::family::{EnvFamily, MAZE2D_PREFIX};
 use crate::locomotion::{self, LocomotionEnv, LOCOMOTION_IDS};
 use crate::maze2d::{Maze2dEnv, MazeLayout, RewardKind, LAYOUT_NAMES};
 
@@ -43,7 +44,7 @@ fn unknown(id: &str) -> EnvError {
 
 /// Builds a maze2d environment by id (`maze2d-<layout>[-dense]-v<version>`).
 pub fn make_maze2d(id: &str) -> Result<Maze2dEnv, EnvError> {
-    let rest = id.strip_prefix("maze2d-").ok_or_else(|| unknown(id))?;
+    let rest = id.strip_prefix(MAZE2D_PREFIX).ok_or_else(|| unknown(id))?;
     let (body, version) = rest.rsplit_once("-v").ok_or_else(|| unknown(id))?;
     let (name, reward_kind) = match body.strip_suffix("-dense") {
         Some(name) => (name, RewardKind::Dense),
@@ -72,10 +73,10 @@ pub fn make(id: &str) -> Result<Box<dyn Env>, EnvError> {
         let inner = make(base).map_err(|_| unknown(id))?;
         return Ok(Box::new(DelayedReward::new(inner)));
     }
-    if id.starts_with("maze2d-") {
-        return Ok(Box::new(make_maze2d(id)?));
+    match EnvFamily::of(id) {
+        EnvFamily::Maze2d => Ok(Box::new(make_maze2d(id)?)),
+        EnvFamily::Locomotion => Ok(Box::new(make_locomotion(id)?)),
     }
-    Ok(Box::new(make_locomotion(id)?))
 }
 
 /// The spec of a registered id.
@@ -92,6 +93,20 @@ pub fn spec(id: &str) -> Result<EnvSpec, EnvError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_registered_id_is_in_the_family_it_builds() {
+        for id in ids() {
+            let family = EnvFamily::of(&id);
+            let maze = make_maze2d(id.trim_end_matches("-delayed")).is_ok();
+            assert_eq!(family == EnvFamily::Maze2d, maze, "{id}");
+        }
+        assert_eq!(
+            EnvFamily::of("hopper-like-medium-replay-v0"),
+            EnvFamily::Locomotion
+        );
+        assert!(EnvFamily::is_maze("maze2d-large-dense-v1-delayed"));
+    }
 
     #[test]
     fn every_listed_id_builds_and_reports_itself() {

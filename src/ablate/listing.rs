@@ -1,6 +1,7 @@
 //! `ablate list` (each table's cells, runs, per-method budgets and estimated time) and
 //! `ablate curves`.
 
+use qtbench_agent::Method;
 use std::path::Path;
 
 use anyhow::{anyhow, Result};
@@ -13,7 +14,11 @@ use crate::ablate::{self as plan, Preset, Table, PRESET_NAMES, TABLE_NAMES};
 /// Training steps per second of `method` on `network`: the mean over `records` (the table's
 /// own finished runs, else every finished run under the results directory) that ran it; `None`
 /// when no run of it has finished anywhere, so `list` says "unknown" instead of guessing.
-pub(crate) fn steps_per_second(method: &str, network: &str, records: &[RunRecord]) -> Option<f64> {
+pub(crate) fn steps_per_second(
+    method: Method,
+    network: &str,
+    records: &[RunRecord],
+) -> Option<f64> {
     let measured: Vec<f64> = records
         .iter()
         .filter(|r| r.method == method && r.preset.network == network && r.wall_seconds > 0.0)
@@ -48,7 +53,7 @@ pub(crate) fn run_seconds(
     records: &[RunRecord],
     elsewhere: &[RunRecord],
 ) -> Option<f64> {
-    let own = |method: &str| {
+    let own = |method: Method| {
         let rate = steps_per_second(method, &preset.network, records)
             .or_else(|| steps_per_second(method, &preset.network, elsewhere))?;
         Some(preset.schedule(method).steps as f64 / rate)
@@ -56,9 +61,9 @@ pub(crate) fn run_seconds(
     let shared_stage = table
         .cells
         .iter()
-        .any(|c| c.method == "cql" && c.dataset == cell.dataset);
-    match cell.method.as_str() {
-        "qdt" if !shared_stage => Some(own("qdt")? + own("cql")?),
+        .any(|c| c.method == Method::Cql && c.dataset == cell.dataset);
+    match cell.method {
+        Method::Qdt if !shared_stage => Some(own(Method::Qdt)? + own(Method::Cql)?),
         method => own(method),
     }
 }
@@ -114,10 +119,10 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
             ),
             left.len()
         );
-        let mut methods: Vec<&str> = Vec::new();
+        let mut methods: Vec<Method> = Vec::new();
         for cell in &table.cells {
-            if !methods.contains(&cell.method.as_str()) {
-                methods.push(&cell.method);
+            if !methods.contains(&cell.method) {
+                methods.push(cell.method);
             }
         }
         let per_method: Vec<String> = methods
@@ -131,7 +136,7 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
                     .sum::<Option<f64>>()
                     .map(|s| s / cells.len() as f64);
                 let schedule = preset.schedule(method);
-                let stage = if method == "qdt" {
+                let stage = if method == Method::Qdt {
                     format!(" + CQL stage {}", preset.cql_stage_schedule().steps)
                 } else {
                     String::new()
@@ -141,7 +146,7 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
                 });
                 format!(
                     "{} {} steps{stage} ({cost})",
-                    method.to_uppercase(),
+                    method.as_str().to_uppercase(),
                     schedule.steps,
                 )
             })
@@ -170,12 +175,12 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
     Ok(())
 }
 
-/// `seconds` as hours, or "unknown time" where some method has no finished run to time.
+/// `seconds` as hours, or "unknown time" where some method has no finished run to time (the
+/// per-method line names it).
 fn hours(seconds: Option<f64>, prefix: &str) -> String {
-    seconds.map_or(
-        "unknown time (no finished run of some method)".into(),
-        |s| format!("{prefix}{:.1} h", s / 3600.0),
-    )
+    seconds.map_or("unknown time".into(), |s| {
+        format!("{prefix}{:.1} h", s / 3600.0)
+    })
 }
 
 /// DIR/curves.md and DIR/curves-<dataset>.svg from the `train` runs under DIR.

@@ -1,6 +1,7 @@
 //! The (cell, seed) runs a table implies at a preset, their directories, and the `train`
 //! arguments and key of each run.
 
+use qtbench_agent::Method;
 use std::path::{Path, PathBuf};
 
 use crate::ablate::presets::Preset;
@@ -65,19 +66,13 @@ pub fn dataset_dir(data: &Path, preset: &Preset, dataset: &str) -> PathBuf {
     data.join(preset.dataset_variant(dataset)).join(dataset)
 }
 
-/// Whether `train --method` runs through the cached CQL stage that CQL and QDT of one dataset
-/// and seed share.
-pub(crate) fn reads_cql_stage(method: &str) -> bool {
-    matches!(method, "cql" | "qdt")
-}
-
 /// `train`'s arguments for one run, its directories aside (RTG targets still as fractions of
 /// the expert return).
 fn run_flags(cell: &Cell, seed: u64, preset: &Preset) -> Vec<Arg> {
-    let schedule = preset.schedule(&cell.method);
+    let schedule = preset.schedule(cell.method);
     let mut flags: Vec<String> = [
         "--method",
-        &cell.method,
+        cell.method.as_str(),
         "--preset",
         &preset.network,
         "--steps",
@@ -88,7 +83,7 @@ fn run_flags(cell: &Cell, seed: u64, preset: &Preset) -> Vec<Arg> {
     .into_iter()
     .map(str::to_string)
     .collect();
-    if cell.method == "qdt" {
+    if cell.method == Method::Qdt {
         let stage = preset.cql_stage_schedule();
         flags.extend([
             "--cql-steps".to_string(),
@@ -126,7 +121,7 @@ pub fn train_args(
         "--out".into(),
         out.display().to_string(),
     ];
-    if reads_cql_stage(&cell.method) {
+    if cell.method.reads_cql_stage() {
         args.extend(["--cache-dir".into(), cache.display().to_string()]);
     }
     for flag in run_flags(cell, seed, preset) {
@@ -184,11 +179,13 @@ pub fn recorded_key(record: &report::RunRecord, cell: &Cell) -> String {
     let result = &record.train_result;
     let steps = trained(&result["config"]);
     let stage_steps = trained(&result["cql_stage"]["config"]);
-    let expected = record.preset.schedule(&record.method).steps;
+    // The method the record names (a name this build no longer knows: the cell's).
+    let method = record.method.parse::<Method>().unwrap_or(cell.method);
+    let expected = record.preset.schedule(method).steps;
     let expected_stage = record.preset.cql_stage_schedule().steps;
     match (steps, stage_steps) {
         (Some(s), _) if s != expected => format!("{key} (but trained {s} steps)"),
-        (_, Some(s)) if record.method == "qdt" && s != expected_stage => {
+        (_, Some(s)) if method == Method::Qdt && s != expected_stage => {
             format!("{key} (but its CQL stage trained {s} steps)")
         }
         _ => key,
@@ -283,22 +280,22 @@ mod tests {
             "{joined}"
         );
         let paper = preset("paper").unwrap();
-        assert_eq!(paper.schedule("cql").steps, 1_000_000);
+        assert_eq!(paper.schedule(Method::Cql).steps, 1_000_000);
         // IQL and TD3+BC: CORL's 1M steps too, so the same 30k at quick.
-        assert_eq!(quick.schedule("iql"), quick.schedule("cql"));
-        assert_eq!(quick.schedule("td3bc").steps, 30_000);
-        assert_eq!(paper.schedule("qt").steps, 100_000);
+        assert_eq!(quick.schedule(Method::Iql), quick.schedule(Method::Cql));
+        assert_eq!(quick.schedule(Method::Td3Bc).steps, 30_000);
+        assert_eq!(paper.schedule(Method::Qt).steps, 100_000);
         // An override of the steps moves every method's budget with it.
         let longer = quick.with_overrides(&["steps=5000".into()]).unwrap();
-        assert_eq!(longer.schedule("cql").steps, 50_000);
-        assert_eq!(longer.cql_stage_schedule(), longer.schedule("cql"));
+        assert_eq!(longer.schedule(Method::Cql).steps, 50_000);
+        assert_eq!(longer.cql_stage_schedule(), longer.schedule(Method::Cql));
         let text = longer.budget_description();
         assert!(text.contains("5%") && text.contains("50000"), "{text}");
         // A schedule never rounds down to nothing.
         let tiny = preset("smoke")
             .unwrap()
             .with_overrides(&["steps=1".into(), "eval_every=1".into()]);
-        assert_eq!(tiny.unwrap().schedule("qt").steps, 1);
+        assert_eq!(tiny.unwrap().schedule(Method::Qt).steps, 1);
     }
 
     #[test]

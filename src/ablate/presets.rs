@@ -1,5 +1,6 @@
 //! Budgets a table runs at: `smoke` (tests), `quick` (the default, 2 CPU cores), `paper`.
 
+use qtbench_agent::Method;
 use serde::{Deserialize, Serialize};
 
 use super::tables::{Arg, Cell};
@@ -46,10 +47,10 @@ pub const TRANSFORMER_REFERENCE_STEPS: usize = 100_000;
 /// Gradient steps of `method`'s reference run, what its reference implementation trains:
 /// the paper's 100k for the transformers (QT, DT, BC; QDT's DT), CORL's 1M for CQL, IQL and
 /// TD3+BC. QDT's CQL stage is a CQL run ([`Preset::cql_stage_schedule`]).
-pub fn reference_steps(method: &str) -> usize {
+pub fn reference_steps(method: Method) -> usize {
     match method {
-        "cql" | "iql" | "td3bc" => 1_000_000,
-        _ => TRANSFORMER_REFERENCE_STEPS,
+        Method::Cql | Method::Iql | Method::Td3Bc => 1_000_000,
+        Method::Qt | Method::Dt | Method::Bc | Method::Qdt => TRANSFORMER_REFERENCE_STEPS,
     }
 }
 
@@ -122,7 +123,7 @@ impl Preset {
     }
 
     /// `method`'s schedule under the budget rule (QDT: its DT's).
-    pub fn schedule(&self, method: &str) -> Schedule {
+    pub fn schedule(&self, method: Method) -> Schedule {
         let scale = |n: usize| {
             let scaled =
                 n as u128 * reference_steps(method) as u128 / TRANSFORMER_REFERENCE_STEPS as u128;
@@ -136,7 +137,7 @@ impl Preset {
 
     /// QDT's CQL stage trains as a CQL cell does, so the two share one run.
     pub fn cql_stage_schedule(&self) -> Schedule {
-        self.schedule("cql")
+        self.schedule(Method::Cql)
     }
 
     /// The rule and each method's steps, in one sentence for reports and `ablate list`.
@@ -146,15 +147,15 @@ impl Preset {
         format!(
             "every method trains {percent:.3}% of its reference budget: QT, DT, BC and QDT's DT {} steps (of the paper's 100k), \
              CQL, QDT's CQL stage, IQL and TD3+BC {} steps (of CORL's 1M), evaluated every {} and {} steps respectively",
-            self.schedule("qt").steps,
-            self.schedule("cql").steps,
-            self.schedule("qt").eval_every,
-            self.schedule("cql").eval_every,
+            self.schedule(Method::Qt).steps,
+            self.schedule(Method::Cql).steps,
+            self.schedule(Method::Qt).eval_every,
+            self.schedule(Method::Cql).eval_every,
         )
     }
 
     pub fn is_maze(dataset: &str) -> bool {
-        dataset.starts_with("maze2d-")
+        qtbench_envs::EnvFamily::is_maze(dataset)
     }
 
     pub fn episodes(&self, dataset: &str) -> usize {
@@ -168,7 +169,7 @@ impl Preset {
     /// The `train` flags the preset adds to `cell` (before the cell's own).
     pub fn train_flags(&self, cell: &Cell) -> Vec<String> {
         let mut flags = Vec::new();
-        if cell.method != "qt" || Self::is_maze(&cell.dataset) {
+        if cell.method != Method::Qt || Self::is_maze(&cell.dataset) {
             return flags;
         }
         if let Some(width) = self.locomotion_critic_hidden {

@@ -53,7 +53,7 @@ pub(crate) fn record(args: &Options, table: &Table, preset: &Preset) -> Result<(
             part(&r.column),
             r.seed
         );
-        let maze = r.dataset.starts_with("maze2d-");
+        let maze = qtbench_envs::EnvFamily::is_maze(&r.dataset);
         if maze && mazes_drawn.insert(r.row.clone()) {
             let env_id = r.train_result["summary"]["env_id"]
                 .as_str()

@@ -6,6 +6,7 @@ use std::fs;
 use std::path::Path;
 
 use qtbench_agent::eval::mean_stderr;
+use qtbench_agent::Method;
 use serde::{Deserialize, Serialize};
 
 use super::{Preset, Table};
@@ -145,7 +146,7 @@ pub fn raised_fraction(record: &RunRecord) -> Option<f64> {
 fn relabelled_nothing(records: &[RunRecord], row: &str, column: &str) -> bool {
     let fractions: Vec<Option<f64>> = records
         .iter()
-        .filter(|r| r.row == row && r.column == column && r.method == "qdt")
+        .filter(|r| r.row == row && r.column == column && r.method == Method::Qdt)
         .map(raised_fraction)
         .collect();
     !fractions.is_empty() && fractions.iter().all(|f| *f == Some(0.0))
@@ -186,7 +187,7 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
         } else {
             "row's"
         },
-        if table.cells.iter().any(|c| c.method == "qdt") {
+        if table.cells.iter().any(|c| c.method == Method::Qdt) {
             " \"≡ DT\": a QDT cell whose CQL value raised no return-to-go on any seed, so its DT saw DT's batches."
         } else {
             ""
@@ -537,7 +538,7 @@ pub(crate) fn record_of(
         table: table.name.into(),
         row: row.into(),
         column: column.into(),
-        method: cell.method.clone(),
+        method: cell.method.to_string(),
         dataset: cell.dataset.clone(),
         dataset_sha256: "0".into(),
         seed,

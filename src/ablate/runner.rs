@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
-use qtbench_agent::DeviceChoice;
+use qtbench_agent::{DeviceChoice, Method};
 use qtbench_datasets::format::write_atomic;
 
 use crate::ablate::options::Options;
@@ -170,11 +170,13 @@ impl<T: Staged> Drop for StageRelease<'_, T> {
 impl Staged for Job<'_> {
     fn stage(&self) -> Option<StageKey> {
         let cell = &self.table.cells[self.run.cell];
-        plan::reads_cql_stage(&cell.method).then(|| (cell.dataset.clone(), self.run.seed))
+        cell.method
+            .reads_cql_stage()
+            .then(|| (cell.dataset.clone(), self.run.seed))
     }
 
     fn trains_stage(&self) -> bool {
-        self.table.cells[self.run.cell].method == "cql"
+        self.table.cells[self.run.cell].method == Method::Cql
     }
 }
 
@@ -191,6 +193,50 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
     let dir = plan::table_dir(&args.results, table, preset);
     let runs_dir = dir.join("runs");
     fs::create_dir_all(&runs_dir).with_context(|| format!("creating {}", runs_dir.display()))?;
+    let pending = pending_runs(args, table, preset, &dir)?;
+    let manifests = collect_datasets(args, table, preset, &pending)?;
+    if args.collect_only {
+        return Ok(());
+    }
+    let jobs = pending.into_iter().map(|run| {
+        let dataset = &table.cells[run.cell].dataset;
+        Job {
+            table,
+            preset,
+            device: args.device,
+            manifest: manifests[dataset].clone(),
+            dataset_dir: plan::dataset_dir(&args.data, preset, dataset),
+            run,
+        }
+    });
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let jobs_side_by_side = args.jobs.unwrap_or(cores).max(1);
+    let workers = Workers::new(
+        table,
+        preset,
+        jobs,
+        WorkerSettings {
+            dir: &dir,
+            runs_dir: &runs_dir,
+            cache: args.results.join("cache"),
+            threads: (cores / jobs_side_by_side).max(1),
+            revision: git_revision(),
+        },
+    );
+    // Each run is claimed before it trains, so two processes on one table (a second terminal,
+    // a job array without --shard) never train one run twice: a run claimed elsewhere waits
+    // for the second pass, which takes each claim once its holder lets go (or dies) and trains
+    // only what the holder did not finish.
+    workers.train(jobs_side_by_side, false);
+    if workers.wait_for_others(table, args.no_wait) {
+        workers.train(jobs_side_by_side, true);
+    }
+    workers.finish(&runs_dir)
+}
+
+/// The shard's runs that have no current record: records of settings their cells no longer
+/// have move to `superseded/`, and runs another table trained identically are copied in.
+fn pending_runs(args: &Options, table: &Table, preset: &Preset, dir: &Path) -> Result<Vec<Run>> {
     let mut runs = plan::plan(table, preset);
     let total_planned = runs.len();
     if let Some(shard) = &args.shard {
@@ -222,7 +268,7 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
         }
     }
     if let Some((run, record)) = out_of_date.first() {
-        let moved = supersede(&dir, table, &out_of_date)?;
+        let moved = supersede(dir, table, &out_of_date)?;
         let cell = &table.cells[run.cell];
         eprintln!(
             "{} finished runs were made with settings their cells no longer have; their records \
@@ -235,7 +281,7 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
         );
     }
     // After superseding, so a copy is never moved away as out of date.
-    let (pending, adopted) = adopt_shared(&args.results, &dir, table, preset, pending)?;
+    let (pending, adopted) = adopt_shared(&args.results, dir, table, preset, pending)?;
     eprintln!(
         "{}: {} runs planned at preset {}, {} in this shard, {} to do{}",
         table.name,
@@ -249,161 +295,209 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
             String::new()
         }
     );
-    // Datasets first (collection is itself parallel), in the table's order.
+    Ok(pending)
+}
+
+/// The manifests of the datasets `pending` trains on, collected first (collection is itself
+/// parallel) in the table's order; with `--collect-only`, every dataset of the table.
+fn collect_datasets(
+    args: &Options,
+    table: &Table,
+    preset: &Preset,
+    pending: &[Run],
+) -> Result<HashMap<String, qtbench_datasets::Manifest>> {
     let mut manifests = HashMap::new();
-    for run in &pending {
-        let dataset = &table.cells[run.cell].dataset;
-        if !manifests.contains_key(dataset) {
-            manifests.insert(
-                dataset.clone(),
-                ensure_dataset(&args.data, preset, dataset)?,
-            );
-        }
-    }
+    let mut datasets: Vec<String> = pending
+        .iter()
+        .map(|run| table.cells[run.cell].dataset.clone())
+        .collect();
     if args.collect_only {
-        for dataset in table.datasets() {
-            if !manifests.contains_key(&dataset) {
-                ensure_dataset(&args.data, preset, &dataset)?;
-            }
-        }
-        return Ok(());
+        datasets.extend(table.datasets());
     }
-    let jobs = pending.into_iter().map(|run| {
-        let dataset = &table.cells[run.cell].dataset;
-        Job {
-            table,
-            preset,
-            device: args.device,
-            manifest: manifests[dataset].clone(),
-            dataset_dir: plan::dataset_dir(&args.data, preset, dataset),
-            run,
+    for dataset in datasets {
+        if let std::collections::hash_map::Entry::Vacant(slot) = manifests.entry(dataset) {
+            let manifest = ensure_dataset(&args.data, preset, slot.key())?;
+            slot.insert(manifest);
         }
-    });
-    let queue = Mutex::new(RunQueue::new(jobs));
-    let count = queue.lock().expect("queue").len();
-    let bars = MultiProgress::new();
-    let overall = bars.add(ProgressBar::new(count as u64));
-    overall.set_style(
-        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} runs, eta {eta} {msg}")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    overall.set_prefix(format!("{} ({})", table.name, preset.name));
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let jobs = args.jobs.unwrap_or(cores).max(1);
-    let threads = (cores / jobs).max(1);
-    let revision = git_revision();
-    let cache = args.results.join("cache");
-    let failures = Mutex::new(Vec::new());
-    // Each run is claimed before it trains, so two processes on one table (a second terminal,
-    // a job array without --shard) never train one run twice: a run claimed elsewhere waits
-    // for the second pass, which takes each claim once its holder lets go (or dies) and trains
-    // only what the holder did not finish.
-    let elsewhere = Mutex::new(Vec::new());
-    for blocking in [false, true] {
-        if blocking {
-            let waiting = std::mem::take(&mut *elsewhere.lock().expect("elsewhere"));
-            if waiting.is_empty() {
-                break;
-            }
-            let names: Vec<String> = waiting.iter().map(|j: &Job| j.run.stem(table)).collect();
-            if args.no_wait {
-                bars.suspend(|| {
-                    eprintln!(
-                        "{} runs are training in another process (--no-wait): {}",
-                        names.len(),
-                        names.join(", ")
-                    )
-                });
-                overall.inc(names.len() as u64);
-                break;
-            }
-            bars.suspend(|| {
-                eprintln!(
-                    "waiting for {} runs another process is training: {}",
-                    names.len(),
-                    names.join(", ")
-                )
-            });
-            queue.lock().expect("queue").refill(waiting);
+    }
+    Ok(manifests)
+}
+
+/// What every worker of a table shares but its queue.
+struct WorkerSettings<'a> {
+    dir: &'a Path,
+    runs_dir: &'a Path,
+    cache: PathBuf,
+    threads: usize,
+    revision: String,
+}
+
+/// The workers of one table: its queue, the progress bars, and what failed or waits on
+/// another process.
+struct Workers<'a> {
+    queue: Mutex<RunQueue<Job<'a>>>,
+    bars: MultiProgress,
+    overall: ProgressBar,
+    failures: Mutex<Vec<String>>,
+    elsewhere: Mutex<Vec<Job<'a>>>,
+    settings: WorkerSettings<'a>,
+}
+
+impl<'a> Workers<'a> {
+    fn new(
+        table: &Table,
+        preset: &Preset,
+        jobs: impl IntoIterator<Item = Job<'a>>,
+        settings: WorkerSettings<'a>,
+    ) -> Self {
+        let queue = RunQueue::new(jobs);
+        let bars = MultiProgress::new();
+        let overall = bars.add(ProgressBar::new(queue.len() as u64));
+        overall.set_style(
+            ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} runs, eta {eta} {msg}")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        overall.set_prefix(format!("{} ({})", table.name, preset.name));
+        Self {
+            queue: Mutex::new(queue),
+            bars,
+            overall,
+            failures: Mutex::new(Vec::new()),
+            elsewhere: Mutex::new(Vec::new()),
+            settings,
         }
+    }
+
+    /// `jobs` workers take runs off the queue until it is empty. In the first pass a run
+    /// claimed by another process is set aside; in the second (`blocking`) each waits for its
+    /// claim.
+    fn train(&self, jobs: usize, blocking: bool) {
         std::thread::scope(|scope| {
             for _ in 0..jobs {
                 scope.spawn(|| loop {
-                    let Some((job, stage)) = queue.lock().expect("queue").take() else {
+                    let Some((job, stage)) = self.queue.lock().expect("queue").take() else {
                         break;
                     };
                     // The stage counts as in training until this iteration ends, however.
-                    let _stage = StageRelease(&queue, stage);
-                    let stem = job.run.stem(job.table);
-                    let claim_path = runs_dir.join(format!("{stem}.claim"));
-                    let claim = if blocking {
-                        Claim::wait(&claim_path).map(Some)
-                    } else {
-                        Claim::try_take(&claim_path)
-                    };
-                    let _claim = match claim {
-                        Ok(Some(claim)) => claim,
-                        Ok(None) => {
-                            elsewhere.lock().expect("elsewhere").push(job);
-                            continue;
-                        }
-                        Err(e) => {
-                            failures
-                                .lock()
-                                .expect("failures")
-                                .push(format!("{stem}: {e:#}"));
-                            overall.inc(1);
-                            continue;
-                        }
-                    };
-                    // Finished by whoever held the claim since this process planned it.
-                    if is_finished(&dir, &job) {
-                        overall.inc(1);
-                        continue;
+                    let _stage = StageRelease(&self.queue, stage);
+                    if self.train_claimed(job, blocking) {
+                        self.overall.inc(1);
                     }
-                    let steps = job
-                        .preset
-                        .schedule(&job.table.cells[job.run.cell].method)
-                        .steps;
-                    let bar = bars.insert_before(&overall, ProgressBar::new(steps as u64));
-                    bar.set_style(
-                        ProgressStyle::with_template(
-                            "  {prefix:40} [{bar:20}] {pos}/{len} {per_sec}",
-                        )
-                        .expect("valid template")
-                        .progress_chars("=> "),
-                    );
-                    bar.set_prefix(stem.clone());
-                    let result = execute(&job, &dir, &runs_dir, &cache, threads, &revision, &bar);
-                    bar.finish_and_clear();
-                    bars.remove(&bar);
-                    match result {
-                        Ok(score) => {
-                            bars.suspend(|| eprintln!("trained {stem}: last {score:.1}"));
-                            overall.set_message(format!("{stem}: last {score:.1}"));
-                        }
-                        Err(e) => failures
-                            .lock()
-                            .expect("failures")
-                            .push(format!("{stem}: {e:#}")),
-                    }
-                    overall.inc(1);
                 });
             }
         });
     }
-    overall.finish();
-    let failures = failures.into_inner().expect("failures");
-    if !failures.is_empty() {
-        bail!(
-            "{} runs failed (their logs are under {}):\n{}",
-            failures.len(),
-            runs_dir.display(),
-            failures.join("\n")
+
+    /// Claims `job`'s run and trains it, unless another process holds it (first pass: set
+    /// aside, and false, since it is not done) or finished it meanwhile.
+    fn train_claimed(&self, job: Job<'a>, blocking: bool) -> bool {
+        let stem = job.run.stem(job.table);
+        let claim_path = self.settings.runs_dir.join(format!("{stem}.claim"));
+        let claim = if blocking {
+            Claim::wait(&claim_path).map(Some)
+        } else {
+            Claim::try_take(&claim_path)
+        };
+        let _claim = match claim {
+            Ok(Some(claim)) => claim,
+            Ok(None) => {
+                self.elsewhere.lock().expect("elsewhere").push(job);
+                return false;
+            }
+            Err(e) => {
+                self.failed(format!("{stem}: {e:#}"));
+                return true;
+            }
+        };
+        // Finished by whoever held the claim since this process planned it.
+        if is_finished(self.settings.dir, &job) {
+            return true;
+        }
+        let steps = job
+            .preset
+            .schedule(job.table.cells[job.run.cell].method)
+            .steps;
+        let bar = self
+            .bars
+            .insert_before(&self.overall, ProgressBar::new(steps as u64));
+        bar.set_style(
+            ProgressStyle::with_template("  {prefix:40} [{bar:20}] {pos}/{len} {per_sec}")
+                .expect("valid template")
+                .progress_chars("=> "),
         );
+        bar.set_prefix(stem.clone());
+        let s = &self.settings;
+        let result = execute(
+            &job,
+            s.dir,
+            s.runs_dir,
+            &s.cache,
+            s.threads,
+            &s.revision,
+            &bar,
+        );
+        bar.finish_and_clear();
+        self.bars.remove(&bar);
+        match result {
+            Ok(score) => {
+                self.bars
+                    .suspend(|| eprintln!("trained {stem}: last {score:.1}"));
+                self.overall.set_message(format!("{stem}: last {score:.1}"));
+            }
+            Err(e) => self.failed(format!("{stem}: {e:#}")),
+        }
+        true
     }
-    Ok(())
+
+    fn failed(&self, message: String) {
+        self.failures.lock().expect("failures").push(message);
+    }
+
+    /// After the first pass: the runs another process was training go back on the queue for
+    /// the blocking pass (true), or with `no_wait` are reported and left (false).
+    fn wait_for_others(&self, table: &Table, no_wait: bool) -> bool {
+        let waiting = std::mem::take(&mut *self.elsewhere.lock().expect("elsewhere"));
+        if waiting.is_empty() {
+            return false;
+        }
+        let names: Vec<String> = waiting.iter().map(|j| j.run.stem(table)).collect();
+        if no_wait {
+            self.bars.suspend(|| {
+                eprintln!(
+                    "{} runs are training in another process (--no-wait): {}",
+                    names.len(),
+                    names.join(", ")
+                )
+            });
+            self.overall.inc(names.len() as u64);
+            return false;
+        }
+        self.bars.suspend(|| {
+            eprintln!(
+                "waiting for {} runs another process is training: {}",
+                names.len(),
+                names.join(", ")
+            )
+        });
+        self.queue.lock().expect("queue").refill(waiting);
+        true
+    }
+
+    /// The table's outcome: an error listing every run that failed.
+    fn finish(self, runs_dir: &Path) -> Result<()> {
+        self.overall.finish();
+        let failures = self.failures.into_inner().expect("failures");
+        if !failures.is_empty() {
+            bail!(
+                "{} runs failed (their logs are under {}):\n{}",
+                failures.len(),
+                runs_dir.display(),
+                failures.join("\n")
+            );
+        }
+        Ok(())
+    }
 }
 
 /// Every current record of the tables other than `table` at `preset`, by the key it was
@@ -567,7 +661,7 @@ pub(crate) fn execute(
         table: job.table.name.to_string(),
         row: cell.row.clone(),
         column: cell.column.clone(),
-        method: cell.method.clone(),
+        method: cell.method.to_string(),
         dataset: cell.dataset.clone(),
         dataset_sha256: job.manifest.sha256.clone(),
         seed: job.run.seed,
@@ -695,7 +789,9 @@ mod tests {
         std::fs::create_dir_all(&main_dir).unwrap();
         let pending: Vec<Run> = plan(&main, &quick)
             .into_iter()
-            .filter(|r| r.seed == 0 && main.cells[r.cell].dataset.starts_with("maze2d-"))
+            .filter(|r| {
+                r.seed == 0 && qtbench_envs::EnvFamily::is_maze(&main.cells[r.cell].dataset)
+            })
             .collect();
         let before = pending.len();
         assert_eq!(before, 3 * 7);

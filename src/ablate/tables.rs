@@ -1,5 +1,7 @@
 //! The paper's ablation tables as data: one definition each, cells as in the paper.
 
+use qtbench_agent::Method;
+
 /// One `train` argument of a cell; RTG targets that depend on the dataset's expert return are
 /// resolved once the dataset exists.
 #[derive(Debug, Clone, PartialEq)]
@@ -17,7 +19,7 @@ pub struct Cell {
     /// `collect` id of the dataset.
     pub dataset: String,
     /// `train --method`.
-    pub method: String,
+    pub method: Method,
     pub args: Vec<Arg>,
     /// The paper's number for this cell (normalised score, mean over 3 seeds).
     pub paper: Option<f64>,
@@ -111,7 +113,7 @@ fn grid(
     name: &'static str,
     title: &'static str,
     rows: &[(&str, &str, &[Option<f64>])],
-    columns: &[(&str, &str, &[&str])],
+    columns: &[(&str, Method, &[&str])],
 ) -> Table {
     let mut cells = Vec::new();
     for (row, dataset, paper) in rows {
@@ -120,7 +122,7 @@ fn grid(
                 row: row.to_string(),
                 column: column.to_string(),
                 dataset: dataset.to_string(),
-                method: method.to_string(),
+                method: *method,
                 args: plain(args),
                 paper: paper.get(i).copied().flatten(),
             });
@@ -139,13 +141,13 @@ fn grid(
 
 /// The one-step value methods the paper's Table 1 has but its stitching and sparse-reward
 /// tables do not: extra columns there, marked beyond the paper.
-const ONE_STEP_COLUMNS: [(&str, &str, &[&str]); 2] =
-    [("IQL", "iql", &[]), ("TD3+BC", "td3bc", &[])];
+const ONE_STEP_COLUMNS: [(&str, Method, &[&str]); 2] =
+    [("IQL", Method::Iql, &[]), ("TD3+BC", Method::Td3Bc, &[])];
 
 /// `columns` followed by [`ONE_STEP_COLUMNS`], and the table marking those beyond the paper.
 fn with_one_step_columns<'a>(
-    columns: &[(&'a str, &'a str, &'a [&'a str])],
-) -> Vec<(&'a str, &'a str, &'a [&'a str])> {
+    columns: &[(&'a str, Method, &'a [&'a str])],
+) -> Vec<(&'a str, Method, &'a [&'a str])> {
     columns.iter().chain(&ONE_STEP_COLUMNS).copied().collect()
 }
 
@@ -154,11 +156,11 @@ fn mark_one_step_columns(mut table: Table) -> Table {
     table
 }
 
-const BASELINE_COLUMNS: [(&str, &str, &[&str]); 4] = [
-    ("CQL", "cql", &[]),
-    ("DT", "dt", &[]),
-    ("QDT", "qdt", &[]),
-    ("QT", "qt", &[]),
+const BASELINE_COLUMNS: [(&str, Method, &[&str]); 4] = [
+    ("CQL", Method::Cql, &[]),
+    ("DT", Method::Dt, &[]),
+    ("QDT", Method::Qdt, &[]),
+    ("QT", Method::Qt, &[]),
 ];
 
 /// Table 1's Gym and Maze2D parts: every method on the locomotion bodies' medium-expert,
@@ -309,14 +311,14 @@ fn main_results() -> Table {
         .chain(&mazes)
         .map(|(r, d, p)| (*r, *d, &p[..]))
         .collect();
-    let columns: [(&str, &str, &[&str]); 7] = [
-        ("BC", "bc", &[]),
-        ("CQL", "cql", &[]),
-        ("IQL", "iql", &[]),
-        ("TD3+BC", "td3bc", &[]),
-        ("DT", "dt", &[]),
-        ("QDT", "qdt", &[]),
-        ("QT", "qt", &[]),
+    let columns: [(&str, Method, &[&str]); 7] = [
+        ("BC", Method::Bc, &[]),
+        ("CQL", Method::Cql, &[]),
+        ("IQL", Method::Iql, &[]),
+        ("TD3+BC", Method::Td3Bc, &[]),
+        ("DT", Method::Dt, &[]),
+        ("QDT", Method::Qdt, &[]),
+        ("QT", Method::Qt, &[]),
     ];
     let mut table = grid(
         "main",
@@ -418,11 +420,11 @@ fn sparse_reward() -> Table {
             [66.6, 77.2, 58.2, 98.5],
         ),
     ];
-    let columns: [(&str, &str, &[&str]); 4] = [
-        ("DT", "dt", &[]),
-        ("CQL", "cql", &[]),
-        ("QDT", "qdt", &[]),
-        ("QT", "qt", &[]),
+    let columns: [(&str, Method, &[&str]); 4] = [
+        ("DT", Method::Dt, &[]),
+        ("CQL", Method::Cql, &[]),
+        ("QDT", Method::Qdt, &[]),
+        ("QT", Method::Qt, &[]),
     ];
     let mut rows: Vec<(String, String, [Option<f64>; 4])> = Vec::new();
     for (label, dataset, delayed, dense) in paper {
@@ -485,7 +487,7 @@ fn components() -> Table {
                 row: row.to_string(),
                 column: column.to_string(),
                 dataset: "walker2d-like-medium-replay-v0".to_string(),
-                method: "qt".to_string(),
+                method: Method::Qt,
                 args: plain(args),
                 paper: Some(*paper),
             })
@@ -517,7 +519,7 @@ fn eta() -> Table {
                 row: row.to_string(),
                 column: format!("η {eta}"),
                 dataset: dataset.to_string(),
-                method: "qt".to_string(),
+                method: Method::Qt,
                 args: plain(&["--eta", eta]),
                 paper: Some(number),
             });
@@ -538,13 +540,13 @@ fn eta() -> Table {
 fn horizon() -> Table {
     let ks = ["10", "20", "40", "80"];
     let mut cells = Vec::new();
-    for method in ["dt", "qt"] {
+    for method in [Method::Dt, Method::Qt] {
         for k in ks {
             cells.push(Cell {
-                row: method.to_uppercase(),
+                row: method.as_str().to_uppercase(),
                 column: format!("K {k}"),
                 dataset: "walker2d-like-medium-replay-v0".to_string(),
-                method: method.to_string(),
+                method,
                 args: plain(&["--context", k]),
                 paper: None,
             });
@@ -586,7 +588,7 @@ fn rtg() -> Table {
                 row: row.to_string(),
                 column: columns[i].clone(),
                 dataset: dataset.to_string(),
-                method: "qt".to_string(),
+                method: Method::Qt,
                 args,
                 paper: Some(paper[i]),
             });
@@ -595,7 +597,7 @@ fn rtg() -> Table {
             row: row.to_string(),
             column: "infer with Q".to_string(),
             dataset: dataset.to_string(),
-            method: "qt".to_string(),
+            method: Method::Qt,
             args: if row == "QT*" {
                 Vec::new()
             } else {

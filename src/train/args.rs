@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Result};
+use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use clap::{Parser, ValueEnum};
 use qtbench_agent::precision::MatmulPrecision;
 use qtbench_agent::presets::{
@@ -15,48 +16,24 @@ use qtbench_agent::{CqlConfig, DeviceChoice, IqlConfig, Method, QtConfig, Select
 use qtbench_datasets::Manifest;
 use serde::{de::DeserializeOwned, Serialize};
 
-/// The algorithm a run trains.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub(crate) enum Algorithm {
-    /// Q-value regularised transformer.
-    Qt,
-    /// Decision Transformer.
-    Dt,
-    /// Behaviour cloning (the transformer without return tokens).
-    Bc,
-    /// Conservative Q-learning (CORL's).
-    Cql,
-    /// Q-learning Decision Transformer: CQL, relabelled returns-to-go, then DT.
-    Qdt,
-    /// TD3 with behaviour cloning (CORL's).
-    #[value(name = "td3bc")]
-    Td3Bc,
-    /// Implicit Q-learning (CORL's).
-    Iql,
-}
-
-impl Algorithm {
-    pub(crate) fn name(self) -> &'static str {
-        match self {
-            Algorithm::Qt => "qt",
-            Algorithm::Dt => "dt",
-            Algorithm::Bc => "bc",
-            Algorithm::Cql => "cql",
-            Algorithm::Qdt => "qdt",
-            Algorithm::Td3Bc => "td3bc",
-            Algorithm::Iql => "iql",
-        }
-    }
-
-    /// The transformer method that trains the policy (QDT's is DT).
-    pub(crate) fn transformer(self) -> Option<Method> {
-        match self {
-            Algorithm::Qt => Some(Method::Qt),
-            Algorithm::Dt | Algorithm::Qdt => Some(Method::Dt),
-            Algorithm::Bc => Some(Method::Bc),
-            Algorithm::Cql | Algorithm::Td3Bc | Algorithm::Iql => None,
-        }
-    }
+/// `--method`: the workspace's method names, each with its line in `--help`.
+fn method_parser() -> impl clap::builder::TypedValueParser<Value = Method> {
+    let described = Method::ALL.map(|method| {
+        let help = match method {
+            Method::Qt => "Q-value regularised transformer",
+            Method::Dt => "Decision Transformer",
+            Method::Bc => "Behaviour cloning (the transformer without return tokens)",
+            Method::Cql => "Conservative Q-learning (CORL's)",
+            Method::Qdt => {
+                "Q-learning Decision Transformer: CQL, relabelled returns-to-go, then DT"
+            }
+            Method::Td3Bc => "TD3 with behaviour cloning (CORL's)",
+            Method::Iql => "Implicit Q-learning (CORL's)",
+        };
+        PossibleValue::new(method.as_str()).help(help)
+    });
+    PossibleValuesParser::new(described)
+        .map(|name| name.parse::<Method>().expect("a listed method"))
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -104,8 +81,8 @@ pub struct Args {
     /// every 2nd step, τ 5e-3). IQL: CORL's `iql.py` (expectile 0.7, β 3 with weights clipped
     /// at 100, lr 3e-4 with the actor's cosine schedule, τ 5e-3; its per-dataset configs, e.g.
     /// hopper's deterministic actor).
-    #[arg(long, value_enum, default_value = "qt")]
-    pub(crate) method: Algorithm,
+    #[arg(long, default_value = "qt", value_parser = method_parser())]
+    pub(crate) method: Method,
     /// How the linear layers multiply on the host: f32, or bf16 (operands rounded to bf16,
     /// products and sums f32; needs a CPU with AVX512-BF16). Attention's products, the
     /// parameters and the optimiser stay f32. Recorded in result.json; the default output
@@ -336,7 +313,7 @@ pub(crate) fn cql_config_from(
     manifest: &Manifest,
     steps: Option<usize>,
 ) -> Result<CqlConfig> {
-    let own = args.method == Algorithm::Cql;
+    let own = args.method == Method::Cql;
     transition_config(args, cql_hyperparameters(manifest), steps, own)
 }
 
@@ -365,7 +342,7 @@ fn refuse_transformer_flags(args: &Args) -> Result<()> {
     match qt_only.iter().find(|(_, given)| *given) {
         Some((flag, _)) => bail!(
             "{flag} is a transformer setting; --method {} does not use it",
-            args.method.name()
+            args.method.as_str()
         ),
         None => Ok(()),
     }

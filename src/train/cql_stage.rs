@@ -13,11 +13,12 @@ use qtbench_agent::{CqlConfig, CqlTrainer, DeviceChoice, TransitionSampler};
 use qtbench_datasets::format::{sha256_hex, write_atomic};
 use qtbench_datasets::Dataset;
 
-use super::args::{Algorithm, Args};
+use super::args::Args;
 use super::driver::{drive, resume_hint, start_summary};
 use super::learner::{Learner, TransitionLearner};
 use super::plan::RunPlan;
 use super::summary::RunSummary;
+use qtbench_agent::Method;
 
 /// Policy actions per state in QDT's value estimate V(s) (Yamagata et al.: 10).
 pub(crate) const QDT_VALUE_SAMPLES: usize = 10;
@@ -96,7 +97,7 @@ pub(crate) fn cql_stage(
         &dir,
         learner.step(),
         manifest,
-        Algorithm::Cql,
+        Method::Cql,
         config.seed,
         config.steps,
     )?;

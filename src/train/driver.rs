@@ -11,11 +11,11 @@ use qtbench_agent::EvalResult;
 use qtbench_datasets::format::write_atomic;
 use qtbench_datasets::Manifest;
 
-use super::args::Algorithm;
 use super::learner::Learner;
 use super::plan::RunPlan;
 use super::sinks::RunSinks;
 use super::summary::RunSummary;
+use qtbench_agent::Method;
 
 /// Drops log lines written after the checkpoint at `steps_done` (by an interrupted run), so a
 /// resumed run's log has each step once.
@@ -140,7 +140,7 @@ pub(crate) fn start_summary(
     out: &Path,
     step: usize,
     manifest: &Manifest,
-    method: Algorithm,
+    method: Method,
     seed: u64,
     steps: usize,
 ) -> Result<RunSummary> {
@@ -166,7 +166,7 @@ pub(crate) fn start_summary(
             Ok(RunSummary {
                 dataset: manifest.dataset.clone(),
                 env_id: manifest.env_id.clone(),
-                method: Some(method.name().to_string()),
+                method: Some(method.as_str().to_string()),
                 seed,
                 steps,
                 matmul_precision: matmul_precision(),

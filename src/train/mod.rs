@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use qtbench_agent::precision::{set_matmul_precision, MatmulPrecision};
-use qtbench_agent::{IqlTrainer, Td3BcTrainer};
+use qtbench_agent::{IqlTrainer, Method, Td3BcTrainer};
 use qtbench_datasets::format::write_atomic;
 use qtbench_datasets::Manifest;
 
@@ -29,7 +29,7 @@ use summary::RunSummary;
 
 pub(crate) fn print_result(
     manifest: &Manifest,
-    method: Algorithm,
+    method: Method,
     seed: u64,
     summary: &RunSummary,
     out: &Path,
@@ -39,7 +39,7 @@ pub(crate) fn print_result(
     println!(
         "{} {} seed {seed}: last (step {ls}) {:.1} ± {:.1}, best (step {bs}, selected on evaluation returns) {:.1} ± {:.1} -> {}",
         manifest.dataset,
-        method.name().to_uppercase(),
+        method.as_str().to_uppercase(),
         last.mean_normalized,
         last.stderr_normalized,
         best.mean_normalized,
@@ -87,22 +87,22 @@ pub fn run(args: Args) -> Result<()> {
     };
     let manifest = &dataset.manifest;
     match args.method {
-        Algorithm::Cql => train_cql(&run),
-        Algorithm::Td3Bc => {
+        Method::Cql => train_cql(&run),
+        Method::Td3Bc => {
             let config = td3bc_config_from(&args, manifest)?;
             train_transitions::<Td3BcTrainer>(&run, "TD3+BC", &config, config.steps, config.seed)
         }
-        Algorithm::Iql => {
+        Method::Iql => {
             let config = iql_config_from(&args, manifest)?;
             train_transitions::<IqlTrainer>(&run, "IQL", &config, config.steps, config.seed)
         }
-        Algorithm::Qt | Algorithm::Dt | Algorithm::Bc | Algorithm::Qdt => train_transformer(&run),
+        Method::Qt | Method::Dt | Method::Bc | Method::Qdt => train_transformer(&run),
     }
 }
 
 /// Flags that belong to another method, and schedules that cannot run.
 fn refuse_misplaced_flags(args: &Args) -> Result<()> {
-    if args.method != Algorithm::Qdt {
+    if args.method != Method::Qdt {
         if let Some(flag) = [
             ("--cql-steps", args.cql_steps.is_some()),
             ("--cql-eval-every", args.cql_eval_every.is_some()),
@@ -112,7 +112,7 @@ fn refuse_misplaced_flags(args: &Args) -> Result<()> {
         {
             bail!(
                 "{flag} sets QDT's CQL stage; --method {} has none (use --steps and --eval-every)",
-                args.method.name()
+                args.method.as_str()
             );
         }
     }
@@ -131,7 +131,7 @@ fn default_out(args: &Args, manifest: &Manifest) -> PathBuf {
     PathBuf::from("results/train").join(format!(
         "{}-{}-s{}{precision}",
         manifest.dataset,
-        args.method.name(),
+        args.method.as_str(),
         args.seed
     ))
 }
@@ -196,7 +196,7 @@ fn train_transformer(run: &RunContext) -> Result<()> {
     let (args, manifest) = (run.args, &run.dataset.manifest);
     let config = config_from(args, manifest)?;
     let (relabelled, mut extra) = match args.method {
-        Algorithm::Qdt => {
+        Method::Qdt => {
             let (rtg, stage) = qdt_relabelling(run, &config)?;
             (Some(rtg), stage)
         }
@@ -217,7 +217,11 @@ fn train_transformer(run: &RunContext) -> Result<()> {
     .with_context(|| resume_hint(run.out))?;
     let plan = RunPlan {
         out: run.out,
-        label: format!("{} {}", args.method.name().to_uppercase(), manifest.dataset),
+        label: format!(
+            "{} {}",
+            args.method.as_str().to_uppercase(),
+            manifest.dataset
+        ),
         steps: config.steps,
         eval_every: args.eval_every.unwrap_or((config.steps / 5).max(1)),
         config: serde_json::to_value(&config)?,

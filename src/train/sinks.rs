@@ -35,7 +35,7 @@ impl RunSinks {
             .open(&log_path)
             .with_context(|| format!("opening {}", log_path.display()))?;
         #[cfg(feature = "rerun")]
-        let maze = manifest.env_id.starts_with("maze2d-");
+        let maze = qtbench_envs::EnvFamily::is_maze(&manifest.env_id);
         #[cfg(feature = "rerun")]
         let recording = match plan.record {
             Some(path) => {

@@ -6,6 +6,7 @@ pub mod checkpoint;
 pub mod cql;
 pub(crate) mod field_check;
 pub mod iql;
+pub mod method;
 pub mod presets;
 pub mod qdt;
 pub mod qt;

@@ -37,7 +37,7 @@ pub const SMALL_LOCOMOTION_CRITIC_HIDDEN: usize = 256;
 
 /// Whether `manifest` is one of the locomotion bodies' datasets (not a maze).
 pub fn is_locomotion(manifest: &Manifest) -> bool {
-    !manifest.env_id.starts_with("maze2d-")
+    !qtbench_envs::EnvFamily::is_maze(&manifest.env_id)
 }
 
 /// η of every delayed-reward (sparse) dataset: the paper's Table 5 sparse QT numbers are the
@@ -146,7 +146,7 @@ pub fn td3bc_hyperparameters(manifest: &Manifest) -> Td3BcConfig {
 /// end as terminal.
 pub fn cql_hyperparameters(manifest: &Manifest) -> CqlConfig {
     let delayed = dense_task_hyperparameters(manifest).delayed_reward;
-    let config = if manifest.env_id.starts_with("maze2d-") {
+    let config = if qtbench_envs::EnvFamily::is_maze(&manifest.env_id) {
         CqlConfig::for_maze2d()
     } else {
         CqlConfig::new()

@@ -25,6 +25,7 @@ use crate::data::sampler::{SamplerConfig, WindowBatch};
 use crate::eval::selection::Selection;
 use crate::methods::checkpoint::{Checkpoint, CheckpointConfig, CheckpointError, Parts};
 use crate::methods::field_check::{at_least, non_negative, polyak, positive, require, unit};
+use crate::methods::method::Method;
 use crate::methods::targets::{bellman_targets, TargetKind};
 use crate::nets::critic::{CriticConfig, TwinCritic};
 use crate::nets::ctp::{Ctp, CtpConfig, CtpOutput};
@@ -34,30 +35,6 @@ use crate::optim::grad_clip::clip_global_norm;
 use crate::optim::grad_sum::sum_gradients;
 use crate::optim::soft_update::soft_update;
 use crate::runtime::device_rng;
-
-/// Which algorithm the loop runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Method {
-    /// Q-value regularised transformer: critics, η·Q term, candidate RTGs chosen by Q.
-    Qt,
-    /// Decision Transformer: the same policy, L_DT only, one RTG target.
-    Dt,
-    /// Behaviour cloning: the transformer without return tokens, L_DT only.
-    Bc,
-}
-
-impl std::str::FromStr for Method {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "qt" => Ok(Method::Qt),
-            "dt" => Ok(Method::Dt),
-            "bc" => Ok(Method::Bc),
-            other => Err(format!("unknown method `{other}`; known: qt, dt, bc")),
-        }
-    }
-}
 
 /// Every hyper-parameter of QT, DT and BC. Defaults are the paper's; [`QtConfig::cpu_small`]
 /// is a preset sized for these CPUs.
@@ -197,6 +174,12 @@ pub struct QtConfig {
 impl QtConfig {
     /// Every field in its valid range, whichever flag or override set it.
     pub fn validate(&self) -> Result<(), String> {
+        require(
+            matches!(self.method, Method::Qt | Method::Dt | Method::Bc),
+            "method",
+            "one the transformer trains (qt, dt or bc)",
+            self.method,
+        )?;
         at_least("hidden", self.hidden, 1)?;
         at_least("layers", self.layers, 1)?;
         require(

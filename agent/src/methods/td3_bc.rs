@@ -328,14 +328,6 @@ impl Td3BcTrainer {
         metrics
     }
 
-    pub fn last_actor(&self) -> ActorUpdate {
-        self.last_actor
-    }
-
-    pub fn set_last_actor(&mut self, update: ActorUpdate) {
-        self.last_actor = update;
-    }
-
     /// Inference copies of the actor and the critics.
     pub fn inference_models(&self) -> (DeterministicActor, TwinCritic) {
         (self.actor.valid(), self.critic.valid())
@@ -390,7 +382,7 @@ impl Checkpoint for Td3BcTrainer {
     /// The actor update of the last step (TD3+BC updates its actor every few steps).
     fn extra_state(&self) -> serde_json::Map<String, serde_json::Value> {
         let mut state = serde_json::Map::new();
-        let last = serde_json::to_value(self.last_actor()).expect("serialisable");
+        let last = serde_json::to_value(self.last_actor).expect("serialisable");
         state.insert("last_actor".into(), last);
         state
     }
@@ -398,7 +390,7 @@ impl Checkpoint for Td3BcTrainer {
     fn load_extra_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
         let last =
             serde_json::from_value(state["last_actor"].clone()).map_err(|e| e.to_string())?;
-        self.set_last_actor(last);
+        self.last_actor = last;
         Ok(())
     }
 }
