@@ -2,6 +2,7 @@
 //! running ([`cli::run`]: datasets collected and each run trained with the `collect` and `train`
 //! binaries, so every cell runs exactly what a user would run) and their report.
 
+pub mod aggregate;
 pub mod cli;
 pub mod curves;
 mod listing;
@@ -11,9 +12,10 @@ pub mod presets;
 mod queue;
 mod recording;
 pub mod report;
+pub mod report_aggregate;
 mod runner;
 pub mod tables;
 
 pub use plan::*;
 pub use presets::{preset, Preset, PRESET_NAMES};
-pub use tables::{table, Arg, Cell, Table, TABLE_NAMES};
+pub use tables::{table, Arg, ArmAxis, Cell, Table, TABLE_NAMES};

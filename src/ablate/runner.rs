@@ -16,6 +16,7 @@ use qtbench_datasets::format::write_atomic;
 use crate::ablate::options::Options;
 use crate::ablate::queue::{RunQueue, StageKey, Staged};
 use crate::ablate::report::{self, RunRecord};
+use crate::ablate::report_aggregate;
 use crate::ablate::{self as plan, Preset, Run, Table};
 
 /// A sibling binary of this one (`collect`, `train`). Under `cargo run --bin ablate`, which
@@ -740,20 +741,33 @@ pub(crate) fn write_report(results: &Path, table: &Table, preset: &Preset) -> Re
     let dir = plan::table_dir(results, table, preset);
     let records = current_records(&dir, table, preset)?;
     fs::create_dir_all(&dir)?;
-    let md = report::markdown(table, preset, &records);
+    let mut md = report::markdown(table, preset, &records);
+    md.push_str(&report_aggregate::markdown(table, &records));
     write_atomic(&dir.join("report.md"), md.as_bytes())?;
     write_atomic(
         &dir.join("report.csv"),
         report::csv(table, preset, &records).as_bytes(),
     )?;
+    write_atomic(
+        &dir.join("report-aggregate.csv"),
+        report_aggregate::csv(table, preset, &records).as_bytes(),
+    )?;
     let svg = report::svg(table, preset, &records).map_err(|e| anyhow!(e))?;
     write_atomic(&dir.join("report.svg"), svg.as_bytes())?;
+    let profile = report_aggregate::profile_svg(table, preset, &records).map_err(|e| anyhow!(e))?;
+    write_atomic(&dir.join("report-profile.svg"), profile.as_bytes())?;
     println!("{md}");
     println!(
         "-> {}",
-        ["report.md", "report.csv", "report.svg"]
-            .map(|f| dir.join(f).display().to_string())
-            .join(", ")
+        [
+            "report.md",
+            "report.csv",
+            "report-aggregate.csv",
+            "report.svg",
+            "report-profile.svg"
+        ]
+        .map(|f| dir.join(f).display().to_string())
+        .join(", ")
     );
     Ok(())
 }

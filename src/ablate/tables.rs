@@ -54,6 +54,16 @@ pub struct Table {
     /// Named groups of rows the report averages over, as the paper's Table 1 averages its
     /// Gym and Maze2D parts (empty: no averages).
     pub parts: Vec<(String, Vec<String>)>,
+    /// What the table compares, for its aggregate statistics: its columns (methods, η) with
+    /// the rows as strata, or its rows (methods, components) with the columns as strata.
+    pub arms: ArmAxis,
+}
+
+/// Which of a table's axes holds the arms its aggregate statistics compare.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ArmAxis {
+    Columns,
+    Rows,
 }
 
 impl Table {
@@ -136,6 +146,7 @@ fn grid(
         cells,
         beyond_paper: Vec::new(),
         parts: Vec::new(),
+        arms: ArmAxis::Columns,
     }
 }
 
@@ -494,6 +505,7 @@ fn components() -> Table {
             .collect(),
         beyond_paper: Vec::new(),
         parts: Vec::new(),
+        arms: ArmAxis::Rows,
     }
 }
 
@@ -533,6 +545,7 @@ fn eta() -> Table {
         cells,
         beyond_paper: Vec::new(),
         parts: Vec::new(),
+        arms: ArmAxis::Columns,
     }
 }
 
@@ -560,6 +573,7 @@ fn horizon() -> Table {
         cells,
         beyond_paper: Vec::new(),
         parts: Vec::new(),
+        arms: ArmAxis::Rows,
     }
 }
 
@@ -614,6 +628,7 @@ fn rtg() -> Table {
         cells,
         beyond_paper: Vec::new(),
         parts: Vec::new(),
+        arms: ArmAxis::Rows,
     }
 }
 
