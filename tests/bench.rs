@@ -249,3 +249,41 @@ fn precisions_are_measured_side_by_side_with_the_anchor_at_each() {
         .collect();
     assert_eq!(precisions, ["f32", "bf16", "f32", "bf16"], "{calls}");
 }
+
+/// `bench eval` times every method's evaluation, batched and one episode at a time, with its
+/// cost per episode.
+#[test]
+fn bench_eval_times_every_method_per_episode() {
+    let out = Command::new(env!("CARGO_BIN_EXE_bench"))
+        .args(["eval", "--episodes", "2"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("ms / episode"), "{text}");
+    for method in [
+        "QT (6 candidates",
+        "DT (1 candidate)",
+        "CQL (",
+        "TD3+BC (",
+        "IQL (",
+    ] {
+        let line = text
+            .lines()
+            .find(|l| l.starts_with(method))
+            .unwrap_or_else(|| panic!("no line for {method}: {text}"));
+        // env steps, batched ms, one-by-one ms, speed-up, ms per episode.
+        let fields: Vec<&str> = line[28..].split_whitespace().collect();
+        assert_eq!(fields.len(), 5, "{line}");
+        let steps: usize = fields[0].parse().unwrap();
+        assert!(steps > 0, "{line}");
+        let per_episode: f64 = fields[4].parse().unwrap();
+        let batched: f64 = fields[1].parse().unwrap();
+        // Both printed rounded: batched to 0.1 ms, the cost per episode to 0.01 ms.
+        assert!((per_episode - batched / 2.0).abs() < 0.05, "{line}");
+    }
+}

@@ -6,11 +6,13 @@ use std::time::Instant;
 use anyhow::Result;
 use qtbench_agent::precision::MatmulPrecision;
 use qtbench_agent::{
-    evaluate, CqlConfig, CqlTrainer, DeviceChoice, EvalConfig, IqlConfig, IqlTrainer, Method,
-    QtConfig, QtTrainer, SamplerConfig, Selection, StateNormalizer, Td3BcConfig, Td3BcTrainer,
-    TransitionSampler, WindowSampler,
+    evaluate, evaluate_actor, CqlConfig, CqlTrainer, DeviceChoice, EvalConfig, IqlConfig,
+    IqlTrainer, Method, QtConfig, QtTrainer, SamplerConfig, Selection, StateNormalizer,
+    Td3BcConfig, Td3BcTrainer, TransitionSampler, WindowSampler,
 };
+use qtbench_agent::{EvalResult, StatePolicy};
 use qtbench_envs::maze2d::{implicit_damped_velocity, ACTUATOR_GEAR, DT, LAYOUT_NAMES, MAX_SPEED};
+use qtbench_envs::EnvError;
 use qtbench_envs::{make_maze2d, Env};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -668,28 +670,40 @@ pub(crate) fn bench_eval(episodes: usize, device: &burn::tensor::Device) -> Resu
         episodes: 1,
         seed: 0,
     };
+    let eval_config = |episodes: usize, seed: u64| EvalConfig {
+        env_id: env_id.to_string(),
+        episodes,
+        seed,
+        context: config.context,
+        max_timestep: config.max_timestep,
+        rtg_targets: config.rtg_targets.clone(),
+        rtg_scale: config.rtg_scale,
+        selection: Selection::Argmax,
+        delayed_reward: false,
+    };
     println!(
-        "{env_id}, {episodes} episodes to the step limit, small preset (untrained)\n{:<28} {:>10} {:>12} {:>14} {:>9}",
-        "method", "env steps", "batched ms", "one-by-one ms", "speed-up"
+        "{env_id}, {episodes} episodes to the step limit, small preset (untrained)\n{:<28} {:>10} {:>12} {:>14} {:>9} {:>13}",
+        "method", "env steps", "batched ms", "one-by-one ms", "speed-up", "ms / episode"
     );
+    let print = |label: &str, steps: usize, batched: f64, alone: f64| {
+        println!(
+            "{:<28} {:>10} {:>12.1} {:>14.1} {:>8.2}x {:>13.2}",
+            label,
+            steps,
+            batched,
+            alone,
+            alone / batched,
+            batched / episodes.max(1) as f64
+        );
+    };
     // QT: every candidate RTG is a row and the critic picks; DT: one row per episode.
     for (label, with_critic) in [
         ("QT (6 candidates, critic)", true),
         ("DT (1 candidate)", false),
     ] {
         let eval = |episodes: usize, seed: u64| {
-            let c = EvalConfig {
-                env_id: env_id.to_string(),
-                episodes,
-                seed,
-                context: config.context,
-                max_timestep: config.max_timestep,
-                rtg_targets: config.rtg_targets.clone(),
-                rtg_scale: config.rtg_scale,
-                selection: Selection::Argmax,
-                delayed_reward: false,
-            };
             let critic = with_critic.then_some(&critic);
+            let c = eval_config(episodes, seed);
             evaluate(
                 &policy,
                 critic,
@@ -700,23 +714,83 @@ pub(crate) fn bench_eval(episodes: usize, device: &burn::tensor::Device) -> Resu
                 |_, _| {},
             )
         };
-        let start = Instant::now();
-        let together = eval(episodes, 0)?;
-        let batched = start.elapsed().as_secs_f64() * 1e3;
-        let start = Instant::now();
-        for e in 0..episodes {
-            black_box(eval(1, e as u64)?);
-        }
-        let alone = start.elapsed().as_secs_f64() * 1e3;
-        let steps: usize = together.episode_lengths.iter().sum();
-        println!(
-            "{:<28} {:>10} {:>12.1} {:>14.1} {:>8.2}x",
-            label,
-            steps,
-            batched,
-            alone,
-            alone / batched
-        );
+        let (together, batched, alone) = time_both(episodes, eval)?;
+        print(label, together.episode_lengths.iter().sum(), batched, alone);
+    }
+    // The one-step methods: their actors on the normalised state, one row per episode.
+    // The small preset's sizes (2×64 or 3×64 networks, batch 64).
+    let (hidden, batch) = (64, 64);
+    let cql = CqlTrainer::new(
+        CqlConfig::new().with_hidden(hidden).with_batch_size(batch),
+        s,
+        a,
+        &device,
+    )
+    .inference_models()
+    .0;
+    let td3bc = Td3BcTrainer::new(
+        Td3BcConfig::new()
+            .with_hidden(hidden)
+            .with_batch_size(batch),
+        s,
+        a,
+        &device,
+    )
+    .inference_models()
+    .0;
+    let iql = IqlTrainer::new(
+        IqlConfig::new().with_hidden(hidden).with_batch_size(batch),
+        s,
+        a,
+        &device,
+    )
+    .inference_models()
+    .0;
+    let cql = actor_evaluation(&cql, &normalizer, &reference, &eval_config, &device);
+    let td3bc = actor_evaluation(&td3bc, &normalizer, &reference, &eval_config, &device);
+    let iql = actor_evaluation(&iql, &normalizer, &reference, &eval_config, &device);
+    let actors: [(&str, &EpisodesEval); 3] = [
+        ("CQL (tanh-Gaussian actor)", &cql),
+        ("TD3+BC (deterministic actor)", &td3bc),
+        ("IQL (Gaussian actor)", &iql),
+    ];
+    for (label, eval) in actors {
+        let (together, batched, alone) = time_both(episodes, eval)?;
+        print(label, together.episode_lengths.iter().sum(), batched, alone);
     }
     Ok(())
+}
+
+/// `actor`'s evaluation of (episodes, first reset seed) under `config`.
+fn actor_evaluation<'a>(
+    actor: &'a impl StatePolicy,
+    normalizer: &'a StateNormalizer,
+    reference: &'a qtbench_datasets::ReferenceScores,
+    config: &'a dyn Fn(usize, u64) -> EvalConfig,
+    device: &'a burn::tensor::Device,
+) -> impl Fn(usize, u64) -> Result<EvalResult, EnvError> + 'a {
+    move |episodes, seed| {
+        let c = config(episodes, seed);
+        evaluate_actor(actor, normalizer, reference, &c, device, |_, _| {})
+    }
+}
+
+/// An evaluation of (episodes, first reset seed).
+type EpisodesEval<'a> = dyn Fn(usize, u64) -> Result<EvalResult, EnvError> + 'a;
+
+/// `eval` of all `episodes` in one batched call, then one episode a call: (the batched
+/// result, its ms, the one-by-one ms).
+fn time_both(
+    episodes: usize,
+    eval: impl Fn(usize, u64) -> Result<EvalResult, EnvError>,
+) -> Result<(EvalResult, f64, f64)> {
+    let start = Instant::now();
+    let together = eval(episodes, 0)?;
+    let batched = start.elapsed().as_secs_f64() * 1e3;
+    let start = Instant::now();
+    for e in 0..episodes {
+        black_box(eval(1, e as u64)?);
+    }
+    let alone = start.elapsed().as_secs_f64() * 1e3;
+    Ok((together, batched, alone))
 }
