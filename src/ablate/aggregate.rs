@@ -87,6 +87,13 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[low] + (sorted[high] - sorted[low]) * (position - low as f64)
 }
 
+/// The central `confidence` interval of bootstrap `values` (the percentile method).
+fn percentile_interval(mut values: Vec<f64>, confidence: f64) -> (f64, f64) {
+    values.sort_by(f64::total_cmp);
+    let tail = (1.0 - confidence) / 2.0;
+    (quantile(&values, tail), quantile(&values, 1.0 - tail))
+}
+
 /// The percentile interval of `statistic` at `confidence` over `resamples` stratified bootstrap
 /// resamples of `strata`, drawn from `seed`. `None` where a stratum has no run.
 pub fn bootstrap_interval(
@@ -100,12 +107,8 @@ pub fn bootstrap_interval(
         return None;
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut values: Vec<f64> = (0..resamples)
-        .map(|_| statistic(&resample(strata, &mut rng)))
-        .collect();
-    values.sort_by(f64::total_cmp);
-    let tail = (1.0 - confidence) / 2.0;
-    Some((quantile(&values, tail), quantile(&values, 1.0 - tail)))
+    let values = (0..resamples).map(|_| statistic(&resample(strata, &mut rng)));
+    Some(percentile_interval(values.collect(), confidence))
 }
 
 /// The percentile interval of P(X > Y), each arm's runs resampled within each stratum, both
@@ -127,15 +130,11 @@ pub fn improvement_interval(
         return None;
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut values: Vec<f64> = (0..resamples)
-        .map(|_| {
-            let (a, b) = (resample(&x, &mut rng), resample(&y, &mut rng));
-            probability_of_improvement(&a, &b)
-        })
-        .collect();
-    values.sort_by(f64::total_cmp);
-    let tail = (1.0 - confidence) / 2.0;
-    Some((quantile(&values, tail), quantile(&values, 1.0 - tail)))
+    let values = (0..resamples).map(|_| {
+        let (a, b) = (resample(&x, &mut rng), resample(&y, &mut rng));
+        probability_of_improvement(&a, &b)
+    });
+    Some(percentile_interval(values.collect(), confidence))
 }
 
 /// The fraction of `scores` above each of `thresholds` (a performance profile).

@@ -41,38 +41,6 @@ fn format_err(path: &Path, e: impl ToString) -> CheckpointError {
     }
 }
 
-fn bpk(dir: &Path, name: &str) -> PathBuf {
-    dir.join(format!("{name}.bpk"))
-}
-
-fn save_module<M: Module>(module: &M, dir: &Path, name: &str) -> Result<(), CheckpointError> {
-    let file = bpk(dir, name);
-    module
-        .clone()
-        .save_file(&file)
-        .map_err(|e| format_err(&file, e))
-}
-
-fn load_module<M: Module>(module: M, dir: &Path, name: &str) -> Result<M, CheckpointError> {
-    let file = bpk(dir, name);
-    if !file.exists() {
-        return Err(format_err(&file, "missing"));
-    }
-    module
-        .try_load_file(&file)
-        .map_err(|e| format_err(&file, e))
-}
-
-fn load_optimizer(
-    optimizer: &mut ModuleOptimizer,
-    dir: &Path,
-    name: &str,
-) -> Result<ModuleOptimizer, CheckpointError> {
-    let file = bpk(dir, name);
-    let fresh = std::mem::replace(optimizer, burn::optim::AdamConfig::new().init());
-    fresh.load(&file).map_err(|e| format_err(&file, e))
-}
-
 /// Writes a checkpoint directory atomically: `fill` writes the files into a temporary
 /// directory, which then replaces `dir` (the old one is removed only after the rename).
 fn write_dir(
@@ -149,15 +117,6 @@ fn verify_checksums(dir: &Path) -> Result<(), CheckpointError> {
     Ok(())
 }
 
-fn save_optimizer(
-    optimizer: &ModuleOptimizer,
-    dir: &Path,
-    name: &str,
-) -> Result<(), CheckpointError> {
-    let file = bpk(dir, name);
-    optimizer.save(&file).map_err(|e| format_err(&file, e))
-}
-
 fn write_state(dir: &Path, state: serde_json::Value) -> Result<(), CheckpointError> {
     let state_path = dir.join("state.json");
     fs::write(
@@ -168,13 +127,13 @@ fn write_state(dir: &Path, state: serde_json::Value) -> Result<(), CheckpointErr
 }
 
 /// The saved state, checked against the configuration and dimensions of the resuming run;
-/// returns (step, extra).
+/// returns (step, extra, the whole `state.json` for the trainer's own extra state).
 fn read_state<C, E>(
     dir: &Path,
     config: &C,
     state_dim: usize,
     action_dim: usize,
-) -> Result<(usize, E), CheckpointError>
+) -> Result<(usize, E, serde_json::Value), CheckpointError>
 where
     C: DeserializeOwned + PartialEq + std::fmt::Debug,
     E: DeserializeOwned,
@@ -205,7 +164,7 @@ where
         .ok_or_else(|| format_err(&state_path, "missing `step`"))? as usize;
     let extra =
         serde_json::from_value(state["extra"].clone()).map_err(|e| format_err(&state_path, e))?;
-    Ok((step, extra))
+    Ok((step, extra, state))
 }
 
 /// A trainer that can be saved and restored: what it consists of, named. Implemented in each
@@ -248,8 +207,16 @@ pub struct Parts<'a> {
 }
 
 impl Parts<'_> {
+    fn file(&self, name: &str) -> PathBuf {
+        self.dir.join(format!("{name}.bpk"))
+    }
+
     pub fn save_module<M: Module>(&self, name: &str, module: &M) -> Result<(), CheckpointError> {
-        save_module(module, self.dir, name)
+        let file = self.file(name);
+        module
+            .clone()
+            .save_file(&file)
+            .map_err(|e| format_err(&file, e))
     }
 
     pub fn save_optimizer(
@@ -257,12 +224,19 @@ impl Parts<'_> {
         name: &str,
         optimizer: &ModuleOptimizer,
     ) -> Result<(), CheckpointError> {
-        save_optimizer(optimizer, self.dir, name)
+        let file = self.file(name);
+        optimizer.save(&file).map_err(|e| format_err(&file, e))
     }
 
     /// `module` with the weights saved under `name`.
     pub fn load_module<M: Module>(&self, name: &str, module: M) -> Result<M, CheckpointError> {
-        load_module(module, self.dir, name)
+        let file = self.file(name);
+        if !file.exists() {
+            return Err(format_err(&file, "missing"));
+        }
+        module
+            .try_load_file(&file)
+            .map_err(|e| format_err(&file, e))
     }
 
     /// The optimiser state saved under `name`, replacing `optimizer`'s.
@@ -271,7 +245,9 @@ impl Parts<'_> {
         name: &str,
         optimizer: &mut ModuleOptimizer,
     ) -> Result<ModuleOptimizer, CheckpointError> {
-        load_optimizer(optimizer, self.dir, name)
+        let file = self.file(name);
+        let fresh = std::mem::replace(optimizer, burn::optim::AdamConfig::new().init());
+        fresh.load(&file).map_err(|e| format_err(&file, e))
     }
 }
 
@@ -305,15 +281,11 @@ pub fn load<E: DeserializeOwned, C: CheckpointConfig>(
     dir: &Path,
 ) -> Result<(C::Trainer, E), CheckpointError> {
     verify_checksums(dir)?;
-    let (step, extra) = read_state(dir, config, state_dim, action_dim)?;
+    let (step, extra, state) = read_state(dir, config, state_dim, action_dim)?;
     let fresh = C::Trainer::fresh(config, state_dim, action_dim, device);
     let mut trainer = fresh.load_parts(&Parts { dir }, step)?;
-    let state_path = dir.join("state.json");
-    let state: serde_json::Value =
-        serde_json::from_slice(&fs::read(&state_path).map_err(io(&state_path))?)
-            .map_err(|e| format_err(&state_path, e))?;
     trainer
         .load_extra_state(&state)
-        .map_err(|e| format_err(&state_path, e))?;
+        .map_err(|e| format_err(&dir.join("state.json"), e))?;
     Ok((trainer, extra))
 }
