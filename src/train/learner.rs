@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::Result;
 use burn::tensor::Device;
-use qtbench_agent::checkpoint::{self, Checkpoint};
+use qtbench_agent::checkpoint::{self, Checkpoint, CheckpointConfig};
 use qtbench_agent::critic::TwinCritic;
 use qtbench_agent::gaussian_actor::GaussianActor;
 use qtbench_agent::presets::task_hyperparameters;
@@ -148,12 +148,7 @@ impl TransformerLearner {
         let manifest = dataset.manifest.clone();
         let device = device.clone();
         let (s, a) = (manifest.observation_dim, manifest.action_dim);
-        let (trainer, summary) = if ckpt_dir.exists() && !restart {
-            let (trainer, summary) = checkpoint::load(config, s, a, &device, ckpt_dir)?;
-            (trainer, Some(summary))
-        } else {
-            (QtTrainer::new(config.clone(), s, a, &device), None)
-        };
+        let (trainer, summary) = resume_or_start(config, (s, a), &device, ckpt_dir, restart)?;
         let mut sampler = WindowSampler::new(dataset, config.sampler_config(), config.seed);
         if let Some(rtg) = relabelled {
             sampler = sampler.with_relabelled_returns(rtg);
@@ -237,19 +232,23 @@ impl Learner for TransformerLearner {
     }
 }
 
-/// A trainer resumed from the checkpoint in `ckpt_dir` (with the run summary it carries) or,
-/// without one or with `restart`, started afresh.
-fn resume_or_start<T>(
+/// A trainer of `config` resumed from the checkpoint in `ckpt_dir` (with the run summary it
+/// carries) or, without one or with `restart`, started afresh: the same for every method.
+fn resume_or_start<C: CheckpointConfig>(
+    config: &C,
+    (state_dim, action_dim): (usize, usize),
+    device: &Device,
     ckpt_dir: &Path,
     restart: bool,
-    load: impl FnOnce() -> Result<(T, RunSummary), checkpoint::CheckpointError>,
-    start: impl FnOnce() -> T,
-) -> Result<(T, Option<RunSummary>)> {
+) -> Result<(C::Trainer, Option<RunSummary>)> {
     if ckpt_dir.exists() && !restart {
-        let (trainer, summary) = load()?;
+        let (trainer, summary) = checkpoint::load(config, state_dim, action_dim, device, ckpt_dir)?;
         Ok((trainer, Some(summary)))
     } else {
-        Ok((start(), None))
+        Ok((
+            C::Trainer::fresh(config, state_dim, action_dim, device),
+            None,
+        ))
     }
 }
 
@@ -361,12 +360,7 @@ impl<T: TransitionTrainer> TransitionLearner<T> {
             dataset.manifest.observation_dim,
             dataset.manifest.action_dim,
         );
-        let (trainer, summary) = resume_or_start(
-            ckpt_dir,
-            restart,
-            || checkpoint::load(config, s, a, device, ckpt_dir),
-            || T::fresh(config, s, a, device),
-        )?;
+        let (trainer, summary) = resume_or_start(config, (s, a), device, ckpt_dir, restart)?;
         let (delayed_reward, discount, seed) = T::data_settings(config);
         let mut data =
             TransitionData::new(dataset, delayed_reward, discount, seed, episodes, device);
