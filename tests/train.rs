@@ -448,3 +448,128 @@ fn bf16_runs_are_recorded_as_such_and_never_resumed_at_another_precision() {
         stderr(&unknown)
     );
 }
+
+/// `train --method METHOD` on `data` into `out`, small and short, with `extra` flags.
+fn short_run(method: &str, data: &Path, out: &Path, steps: &str, extra: &[&str]) -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_train"));
+    command
+        .args(["--method", method, "--steps", steps, "--seed", "3"])
+        .args(["--eval-episodes", "2"])
+        .args(extra)
+        .arg("--dataset")
+        .arg(data)
+        .arg("--out")
+        .arg(out);
+    command
+}
+
+fn log_lines(out: &Path, kind: &str) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(out.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|l| l["kind"] == kind)
+        .collect()
+}
+
+/// The official schedule's evaluations sit beside the main ones without changing a step of
+/// training: the same training log and main evaluations with and without them, for a
+/// transformer and a one-step method; seven of them at ⌈30 i / 7⌉, each on its own episodes.
+#[test]
+fn the_paper_schedule_leaves_training_as_it_was() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("umaze");
+    collect_dense_umaze(&data);
+    for method in ["qt", "iql"] {
+        let with = tmp.path().join(format!("{method}-with"));
+        let without = tmp.path().join(format!("{method}-without"));
+        let schedule = ["--paper-evals", "7", "--paper-eval-episodes", "2"];
+        for (out, extra) in [(&with, &schedule[..]), (&without, &[][..])] {
+            let mut flags = vec!["--eval-every", "15"];
+            flags.extend(extra);
+            let run = short_run(method, &data, out, "30", &flags)
+                .output()
+                .unwrap();
+            assert!(run.status.success(), "{}", stderr(&run));
+        }
+        assert_eq!(log_lines(&with, "train"), log_lines(&without, "train"));
+        assert_eq!(log_lines(&with, "eval"), log_lines(&without, "eval"));
+        let (a, b) = (result_of(&with), result_of(&without));
+        assert_eq!(a["summary"]["last"], b["summary"]["last"]);
+        assert!(b["summary"].get("paper_evaluations").is_none());
+        let paper = a["summary"]["paper_evaluations"].as_array().unwrap();
+        let steps: Vec<u64> = paper.iter().map(|e| e[0].as_u64().unwrap()).collect();
+        assert_eq!(steps, [5, 9, 13, 18, 22, 26, 30], "{method}");
+        assert!(paper
+            .iter()
+            .all(|e| e[1]["returns"].as_array().unwrap().len() == 2));
+        assert_eq!(log_lines(&with, "paper_eval").len(), 7);
+        assert!(a["summary"]["paper_evaluation_seconds"].as_f64().unwrap() > 0.0);
+    }
+    // Out-of-range schedules are refused before anything trains.
+    for bad in [
+        &["--paper-evals", "0"][..],
+        &["--paper-evals", "3", "--paper-eval-episodes", "0"],
+    ] {
+        let out = tmp.path().join("refused");
+        let run = short_run("qt", &data, &out, "30", bad).output().unwrap();
+        assert!(!run.status.success());
+        assert!(
+            stderr(&run).contains("must be positive"),
+            "{}",
+            stderr(&run)
+        );
+        assert!(!out.join("log.jsonl").exists());
+    }
+}
+
+/// A run killed after a checkpoint and resumed has each of the official schedule's
+/// evaluations once, and the same ones as a run never interrupted.
+#[test]
+fn a_resumed_run_evaluates_each_scheduled_step_once() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("umaze");
+    collect_dense_umaze(&data);
+    let flags = ["--eval-every", "40", "--paper-evals", "8"];
+    let whole = tmp.path().join("whole");
+    let run = short_run("qt", &data, &whole, "160", &flags)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", stderr(&run));
+
+    let cut = tmp.path().join("cut");
+    let mut child = short_run("qt", &data, &cut, "160", &flags)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Killed once the first checkpoint's evaluation is logged (or at the end, on a fast CPU).
+    let started = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        let logged = std::fs::read_to_string(cut.join("log.jsonl")).unwrap_or_default();
+        if logged.contains(r#""kind":"eval""#) && cut.join("checkpoint").exists() {
+            break;
+        }
+        assert!(
+            started.elapsed().as_secs() < 300,
+            "no checkpoint in 5 minutes"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    child.wait().unwrap();
+    let resumed = short_run("qt", &data, &cut, "160", &flags)
+        .output()
+        .unwrap();
+    assert!(resumed.status.success(), "{}", stderr(&resumed));
+    let steps: Vec<u64> = log_lines(&cut, "paper_eval")
+        .iter()
+        .map(|l| l["step"].as_u64().unwrap())
+        .collect();
+    assert_eq!(steps, [20, 40, 60, 80, 100, 120, 140, 160]);
+    let (a, b) = (result_of(&whole), result_of(&cut));
+    assert_eq!(
+        a["summary"]["paper_evaluations"],
+        b["summary"]["paper_evaluations"]
+    );
+    assert_eq!(a["summary"]["last"], b["summary"]["last"]);
+}

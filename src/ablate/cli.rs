@@ -40,6 +40,10 @@ pub enum Action {
     Stitching,
     /// Table 5: delayed against dense reward on the bodies' medium and medium-replay data.
     SparseReward,
+    /// The paper's protocol beside ours: the stitching table's mazes and Table 5's dense bodies
+    /// (QT, DT, IQL), every run also evaluated on the official code's schedule (51 or 101
+    /// evaluations of 10 episodes), each cell reporting last, best and the paper-style best.
+    Protocol,
     /// Table 3: BC or the conditional transformer policy with and without each Q component.
     Components,
     /// Table 10: η 0.01 … 3 on walker2d-like medium-replay, dense and delayed.
@@ -82,6 +86,7 @@ impl Action {
             Action::Main => "main",
             Action::Stitching => "stitching",
             Action::SparseReward => "sparse-reward",
+            Action::Protocol => "protocol",
             Action::Components => "components",
             Action::Eta => "eta",
             Action::Horizon => "horizon",

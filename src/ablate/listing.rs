@@ -11,9 +11,10 @@ use crate::ablate::report::{read_records, RunRecord};
 use crate::ablate::runner::{self, current_records};
 use crate::ablate::{self as plan, Preset, Table, PRESET_NAMES, TABLE_NAMES};
 
-/// Training steps per second of `method` on `network`: the mean over `records` (the table's
-/// own finished runs, else every finished run under the results directory) that ran it; `None`
-/// when no run of it has finished anywhere, so `list` says "unknown" instead of guessing.
+/// Training steps per second of `method` on `network`, the official schedule's evaluations
+/// left out: the mean over `records` (the table's own finished runs, else every finished run
+/// under the results directory) that ran it; `None` when no run of it has finished anywhere,
+/// so `list` says "unknown" instead of guessing.
 pub(crate) fn steps_per_second(
     method: Method,
     network: &str,
@@ -21,10 +22,54 @@ pub(crate) fn steps_per_second(
 ) -> Option<f64> {
     let measured: Vec<f64> = records
         .iter()
-        .filter(|r| r.method == method && r.preset.network == network && r.wall_seconds > 0.0)
-        .map(|r| r.preset.schedule(method).steps as f64 / r.wall_seconds)
+        .filter(|r| r.method == method && r.preset.network == network)
+        .map(|r| (r, r.wall_seconds - r.paper_evaluation_seconds()))
+        .filter(|(_, seconds)| *seconds > 0.0)
+        .map(|(r, seconds)| r.preset.schedule(method).steps as f64 / seconds)
         .collect();
     (!measured.is_empty()).then(|| measured.iter().sum::<f64>() / measured.len() as f64)
+}
+
+/// Seconds of one official-schedule evaluation episode of `method` on `dataset` (episodes
+/// differ in length between datasets): the mean over the finished runs that measured one on
+/// that dataset, else on a dataset of the same family (maze2d or bodies); `None` before any.
+pub(crate) fn paper_episode_seconds(
+    method: Method,
+    dataset: &str,
+    network: &str,
+    records: &[RunRecord],
+) -> Option<f64> {
+    let family = qtbench_envs::EnvFamily::is_maze;
+    let rate = |same: &dyn Fn(&RunRecord) -> bool| {
+        let measured: Vec<f64> = records
+            .iter()
+            .filter(|r| r.method == method && r.preset.network == network && same(r))
+            .filter(|r| r.paper_evaluation_episodes() > 0)
+            .map(|r| r.paper_evaluation_seconds() / r.paper_evaluation_episodes() as f64)
+            .collect();
+        (!measured.is_empty()).then(|| measured.iter().sum::<f64>() / measured.len() as f64)
+    };
+    rate(&|r| r.dataset == dataset).or_else(|| rate(&|r| family(&r.dataset) == family(dataset)))
+}
+
+/// The official-schedule episodes a cell asks each run for (`--paper-evals N` ×
+/// `--paper-eval-episodes`, 10 unless it says otherwise), 0 when it asks for none.
+fn paper_episodes(cell: &plan::Cell) -> usize {
+    let plain: Vec<&str> = cell
+        .args
+        .iter()
+        .filter_map(|a| match a {
+            plan::Arg::Plain(s) => Some(s.as_str()),
+            plan::Arg::RtgFraction(_) => None,
+        })
+        .collect();
+    let value = |flag: &str| {
+        plain
+            .windows(2)
+            .find(|w| w[0] == flag)
+            .and_then(|w| w[1].parse::<usize>().ok())
+    };
+    value("--paper-evals").map_or(0, |n| n * value("--paper-eval-episodes").unwrap_or(10))
 }
 
 /// Every readable record under `results` (`<results>/<table>/<preset>/*.json`), for speeds
@@ -56,7 +101,17 @@ pub(crate) fn run_seconds(
     let own = |method: Method| {
         let rate = steps_per_second(method, &preset.network, records)
             .or_else(|| steps_per_second(method, &preset.network, elsewhere))?;
-        Some(preset.schedule(method).steps as f64 / rate)
+        let episodes = paper_episodes(cell);
+        let evaluation = if episodes == 0 {
+            0.0
+        } else {
+            let per_episode =
+                paper_episode_seconds(method, &cell.dataset, &preset.network, records).or_else(
+                    || paper_episode_seconds(method, &cell.dataset, &preset.network, elsewhere),
+                )?;
+            episodes as f64 * per_episode
+        };
+        Some(preset.schedule(method).steps as f64 / rate + evaluation)
     };
     let shared_stage = table
         .cells
@@ -141,9 +196,12 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
                 } else {
                     String::new()
                 };
-                let cost = mean.map_or("time unknown: no finished run".into(), |s| {
-                    format!("≈ {s:.0} s a run")
-                });
+                let cost = mean.map_or(
+                    "time unknown: no finished run (of the official schedule, where cells ask \
+                     for it)"
+                        .into(),
+                    |s| format!("≈ {s:.0} s a run"),
+                );
                 format!(
                     "{} {} steps{stage} ({cost})",
                     method.as_str().to_uppercase(),

@@ -13,6 +13,7 @@ mod queue;
 mod recording;
 pub mod report;
 pub mod report_aggregate;
+pub mod report_protocol;
 mod runner;
 pub mod tables;
 

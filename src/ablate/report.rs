@@ -58,6 +58,48 @@ impl RunRecord {
         )
     }
 
+    /// The best of the official schedule's evaluations (`train --paper-evals`): the paper's
+    /// statistic, measured; None for a run evaluated on qtbench's schedule alone.
+    pub fn paper_best(&self) -> Option<f64> {
+        self.paper_evaluations()?
+            .iter()
+            .filter_map(|e| e.get(1)?.get("mean_normalized")?.as_f64())
+            .reduce(f64::max)
+    }
+
+    /// The official schedule's evaluations as `result.json` keeps them: (step, result) pairs.
+    fn paper_evaluations(&self) -> Option<&Vec<serde_json::Value>> {
+        self.train_result
+            .get("summary")?
+            .get("paper_evaluations")?
+            .as_array()
+            .filter(|e| !e.is_empty())
+    }
+
+    /// Seconds the run spent in the official schedule's evaluations (0: none).
+    pub fn paper_evaluation_seconds(&self) -> f64 {
+        self.train_result
+            .get("summary")
+            .and_then(|s| s.get("paper_evaluation_seconds"))
+            .and_then(serde_json::Value::as_f64)
+            .unwrap_or(0.0)
+    }
+
+    /// Episodes the official schedule played in this run.
+    pub fn paper_evaluation_episodes(&self) -> usize {
+        self.paper_evaluations().map_or(0, |evaluations| {
+            evaluations
+                .iter()
+                .filter_map(|e| e.get(1)?.get("returns")?.as_array().map(Vec::len))
+                .sum()
+        })
+    }
+
+    /// How many evaluations the official schedule made in this run (0: none).
+    pub fn paper_evaluation_count(&self) -> usize {
+        self.paper_evaluations().map_or(0, Vec::len)
+    }
+
     /// The record with the sha256 of its content.
     pub fn sealed(self) -> Self {
         let sha256 = Some(self.digest());
@@ -106,6 +148,9 @@ pub struct CellStats {
     pub last_stderr: f64,
     pub best_mean: f64,
     pub best_stderr: f64,
+    /// Mean and standard error of the paper-style best ([`RunRecord::paper_best`]), when
+    /// every seed has one.
+    pub paper_best: Option<(f64, f64)>,
     pub wall_seconds: f64,
 }
 
@@ -122,6 +167,7 @@ pub fn cell_stats(records: &[RunRecord], row: &str, column: &str) -> Option<Cell
     let best: Vec<f64> = mine.iter().map(|r| r.best).collect();
     let (last_mean, last_stderr) = mean_stderr(&last);
     let (best_mean, best_stderr) = mean_stderr(&best);
+    let paper_best: Option<Vec<f64>> = mine.iter().map(|r| r.paper_best()).collect();
     let mut seeds: Vec<u64> = mine.iter().map(|r| r.seed).collect();
     seeds.sort_unstable();
     Some(CellStats {
@@ -130,6 +176,7 @@ pub fn cell_stats(records: &[RunRecord], row: &str, column: &str) -> Option<Cell
         last_stderr,
         best_mean,
         best_stderr,
+        paper_best: paper_best.map(|p| mean_stderr(&p)),
         wall_seconds: mine.iter().map(|r| r.wall_seconds).sum(),
     })
 }
@@ -193,6 +240,14 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
             ""
         }
     ));
+    if let Some(counts) = paper_schedule_counts(records) {
+        out.push_str(&format!(
+            "A third number, *paper-style*: the best of the official QT code's schedule, {counts} \
+             evaluations of 10 episodes spread evenly over the run (as many as the official run of \
+             that dataset makes), each on new start states: the statistic the paper reports, \
+             measured. Last and best are the main evaluations', as in every table.\n\n"
+        ));
+    }
     if !table.beyond_paper.is_empty() {
         out.push_str(&format!(
             "†: beyond the paper, whose table has no {} column.\n\n",
@@ -288,8 +343,11 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
                         } else {
                             ""
                         };
+                        let paper_style = s
+                            .paper_best
+                            .map_or(String::new(), |(m, se)| format!(" / *{m:.1} ± {se:.1}*"));
                         format!(
-                            "{last} / {:.1} ± {:.1} (paper {}){same_as_dt}{partial}",
+                            "{last} / {:.1} ± {:.1}{paper_style} (paper {}){same_as_dt}{partial}",
                             s.best_mean,
                             s.best_stderr,
                             fmt_paper(paper)
@@ -328,6 +386,24 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
     out
 }
 
+/// The official schedule's evaluation counts among `records` ("51", or "51 and 101"), None
+/// when no run was evaluated on it.
+pub fn paper_schedule_counts(records: &[RunRecord]) -> Option<String> {
+    let mut counts: Vec<usize> = records
+        .iter()
+        .map(RunRecord::paper_evaluation_count)
+        .filter(|&n| n > 0)
+        .collect();
+    counts.sort_unstable();
+    counts.dedup();
+    let counts: Vec<String> = counts.iter().map(usize::to_string).collect();
+    match counts.as_slice() {
+        [] => None,
+        [one] => Some(one.clone()),
+        [init @ .., last] => Some(format!("{} and {last}", init.join(", "))),
+    }
+}
+
 /// The mean over `rows` of a value every one of them has (None if one lacks it), as the
 /// paper's Table 1 averages each part.
 fn part_average(rows: &[String], value: impl Fn(&str) -> Option<f64>) -> Option<f64> {
@@ -350,28 +426,35 @@ pub fn csv(table: &Table, preset: &Preset, records: &[RunRecord]) -> String {
         "last_stderr",
         "best_mean",
         "best_stderr",
+        "paper_style_best_mean",
+        "paper_style_best_stderr",
         "paper",
         "wall_seconds",
     ];
     out.write_record(header).expect("writing to memory");
     for cell in &table.cells {
         let paper = cell.paper.map_or(String::new(), |p| p.to_string());
-        let (seeds, last_mean, last_stderr, best_mean, best_stderr, wall) =
-            match cell_stats(records, &cell.row, &cell.column) {
-                Some(s) => (
-                    s.seeds
-                        .iter()
-                        .map(u64::to_string)
-                        .collect::<Vec<_>>()
-                        .join(" "),
-                    s.last_mean.to_string(),
-                    s.last_stderr.to_string(),
-                    s.best_mean.to_string(),
-                    s.best_stderr.to_string(),
-                    format!("{:.1}", s.wall_seconds),
-                ),
-                None => Default::default(),
-            };
+        let stats = cell_stats(records, &cell.row, &cell.column);
+        let (seeds, last_mean, last_stderr, best_mean, best_stderr, wall) = match &stats {
+            Some(s) => (
+                s.seeds
+                    .iter()
+                    .map(u64::to_string)
+                    .collect::<Vec<_>>()
+                    .join(" "),
+                s.last_mean.to_string(),
+                s.last_stderr.to_string(),
+                s.best_mean.to_string(),
+                s.best_stderr.to_string(),
+                format!("{:.1}", s.wall_seconds),
+            ),
+            None => Default::default(),
+        };
+        let (paper_style_mean, paper_style_stderr) = stats
+            .and_then(|s| s.paper_best)
+            .map_or((String::new(), String::new()), |(m, se)| {
+                (m.to_string(), se.to_string())
+            });
         out.write_record([
             table.name,
             &preset.name,
@@ -382,6 +465,8 @@ pub fn csv(table: &Table, preset: &Preset, records: &[RunRecord]) -> String {
             &last_stderr,
             &best_mean,
             &best_stderr,
+            &paper_style_mean,
+            &paper_style_stderr,
             &paper,
             &wall,
         ])
@@ -622,7 +707,54 @@ mod tests {
             csv.contains("stitching,smoke,umaze,QT,0 1 2,30,15.275"),
             "{csv}"
         );
-        assert!(csv.contains("stitching,smoke,medium,QT,,,,,,172,"), "{csv}");
+        assert!(
+            csv.contains("stitching,smoke,medium,QT,,,,,,,,172,"),
+            "{csv}"
+        );
+    }
+
+    #[test]
+    fn a_cell_evaluated_on_the_official_schedule_shows_the_paper_style_best() {
+        let t = table("protocol").unwrap();
+        let p = preset("smoke").unwrap();
+        let records: Vec<RunRecord> = [(0, 20.0, 70.0), (1, 30.0, 90.0)]
+            .into_iter()
+            .map(|(seed, last, paper_style)| {
+                let mut r = record("umaze", "QT", seed, last, last + 5.0);
+                r.train_result = serde_json::json!({"summary": {
+                    "paper_evaluations": [
+                        [59, {"mean_normalized": paper_style, "returns": [1.0, 2.0]}],
+                        [118, {"mean_normalized": 0.0, "returns": [0.0, 0.0]}],
+                    ],
+                    "paper_evaluation_seconds": 4.0,
+                }});
+                r
+            })
+            .collect();
+        assert_eq!(records[0].paper_evaluation_episodes(), 4);
+        assert_eq!(records[0].paper_evaluation_seconds(), 4.0);
+        let stats = cell_stats(&records, "umaze", "QT").unwrap();
+        assert_eq!(stats.paper_best, Some((80.0, 10.0)));
+        let md = markdown(&t, &p, &records);
+        assert!(
+            md.contains("best of the official QT code's schedule, 2 evaluations"),
+            "{md}"
+        );
+        assert!(
+            md.contains("**25.0 ± 5.0** / 30.0 ± 5.0 / *80.0 ± 10.0* (paper 105.4)"),
+            "{md}"
+        );
+        let csv = csv(&t, &p, &records);
+        assert!(
+            csv.contains("protocol,smoke,umaze,QT,0 1,25,5,30,5,80,10,105.4,"),
+            "{csv}"
+        );
+        // A seed without the schedule leaves the cell without the paper-style best.
+        let mut mixed = records.clone();
+        mixed[1].train_result = serde_json::Value::Null;
+        assert_eq!(cell_stats(&mixed, "umaze", "QT").unwrap().paper_best, None);
+        assert_eq!(paper_schedule_counts(&mixed).as_deref(), Some("2"));
+        assert_eq!(paper_schedule_counts(&mixed[1..]), None);
     }
 
     #[test]

@@ -18,6 +18,8 @@ enum Evaluation {
     Last,
     /// The best evaluation of each run (selected on evaluation returns).
     Best,
+    /// The best of each run's official-schedule evaluations (the paper's statistic).
+    PaperBest,
 }
 
 /// One arm's scores, per stratum, and what is computed from them.
@@ -33,6 +35,10 @@ pub struct ArmAggregate {
     /// P(QT > this arm) on the last evaluation, with its interval; `None` for QT itself or
     /// where the table has no QT arm.
     pub qt_better: Option<(f64, Option<(f64, f64)>)>,
+    /// The IQM of the paper-style best with its interval, when every run of the arm has one.
+    pub iqm_paper_best: Option<(f64, Option<(f64, f64)>)>,
+    /// P(QT > this arm) on the paper-style best, where both arms have it for every run.
+    pub qt_better_paper_best: Option<(f64, Option<(f64, f64)>)>,
 }
 
 /// The arms and strata of `table`: (arm label, stratum labels) per its axis.
@@ -70,9 +76,10 @@ fn strata(
             records
                 .iter()
                 .filter(|r| r.row == row && r.column == column)
-                .map(|r| match evaluation {
-                    Evaluation::Last => r.last,
-                    Evaluation::Best => r.best,
+                .filter_map(|r| match evaluation {
+                    Evaluation::Last => Some(r.last),
+                    Evaluation::Best => Some(r.best),
+                    Evaluation::PaperBest => r.paper_best(),
                 })
                 .collect()
         })
@@ -83,6 +90,18 @@ fn strata(
 pub fn aggregates(table: &Table, records: &[RunRecord]) -> Vec<ArmAggregate> {
     let qt = qt_arm(table);
     let qt_last = qt.map(|arm| strata(table, records, arm, Evaluation::Last));
+    // The paper-style best only where every run of the arm has one.
+    let paper_best = |arm: &str| {
+        let all = strata(table, records, arm, Evaluation::PaperBest);
+        let complete = all
+            .iter()
+            .map(Vec::len)
+            .eq(strata(table, records, arm, Evaluation::Last)
+                .iter()
+                .map(Vec::len));
+        (complete && all.iter().any(|s| !s.is_empty())).then_some(all)
+    };
+    let qt_paper_best = qt.and_then(paper_best);
     let (arms, _) = axes(table);
     arms.iter()
         .enumerate()
@@ -104,6 +123,20 @@ pub fn aggregates(table: &Table, records: &[RunRecord]) -> Vec<ArmAggregate> {
                 )),
                 _ => None,
             };
+            let paper = paper_best(arm);
+            let qt_better_paper_best = match (&qt_paper_best, &paper, qt) {
+                (Some(qt_runs), Some(runs), Some(qt)) if qt != arm => Some((
+                    probability_of_improvement(qt_runs, runs),
+                    improvement_interval(qt_runs, runs, RESAMPLES, CONFIDENCE, seed ^ 0xB1),
+                )),
+                _ => None,
+            };
+            let iqm_paper_best = paper.map(present).map(|runs| {
+                (
+                    aggregate_iqm(&runs),
+                    bootstrap_interval(&runs, aggregate_iqm, RESAMPLES, CONFIDENCE, seed ^ 0x9A),
+                )
+            });
             let last = present(last);
             Some(ArmAggregate {
                 arm: arm.clone(),
@@ -125,6 +158,8 @@ pub fn aggregates(table: &Table, records: &[RunRecord]) -> Vec<ArmAggregate> {
                     seed ^ 0xBE57,
                 ),
                 qt_better,
+                iqm_paper_best,
+                qt_better_paper_best,
             })
         })
         .collect()
@@ -189,11 +224,23 @@ pub fn markdown(table: &Table, records: &[RunRecord]) -> String {
     out.push_str(&line("IQM, best", &|a| {
         with_interval(a.iqm_best, a.iqm_best_interval, 1)
     }));
-    if qt_arm(table).is_some() {
-        out.push_str(&line("P(QT > X), last", &|a| match a.qt_better {
-            Some((p, interval)) => with_interval(p, interval, 2),
-            None => "–".into(),
+    let paper_style = all.iter().any(|a| a.iqm_paper_best.is_some());
+    let pair = |value: Option<(f64, Option<(f64, f64)>)>, digits: usize| match value {
+        Some((v, interval)) => with_interval(v, interval, digits),
+        None => "–".into(),
+    };
+    if paper_style {
+        out.push_str(&line("IQM, *paper-style best*", &|a| {
+            pair(a.iqm_paper_best, 1)
         }));
+    }
+    if qt_arm(table).is_some() {
+        out.push_str(&line("P(QT > X), last", &|a| pair(a.qt_better, 2)));
+        if paper_style {
+            out.push_str(&line("P(QT > X), *paper-style best*", &|a| {
+                pair(a.qt_better_paper_best, 2)
+            }));
+        }
     }
     out
 }
@@ -215,6 +262,12 @@ pub fn csv(table: &Table, preset: &Preset, records: &[RunRecord]) -> String {
         "p_qt_better_last",
         "p_qt_better_low",
         "p_qt_better_high",
+        "iqm_paper_style_best",
+        "iqm_paper_style_best_low",
+        "iqm_paper_style_best_high",
+        "p_qt_better_paper_style_best",
+        "p_qt_better_paper_style_best_low",
+        "p_qt_better_paper_style_best_high",
     ])
     .expect("writing to memory");
     let bounds = |interval: Option<(f64, f64)>| {
@@ -225,10 +278,13 @@ pub fn csv(table: &Table, preset: &Preset, records: &[RunRecord]) -> String {
     for a in aggregates(table, records) {
         let (last_low, last_high) = bounds(a.iqm_last_interval);
         let (best_low, best_high) = bounds(a.iqm_best_interval);
-        let (p, (p_low, p_high)) = match a.qt_better {
-            Some((p, interval)) => (p.to_string(), bounds(interval)),
+        let with_bounds = |value: Option<(f64, Option<(f64, f64)>)>| match value {
+            Some((v, interval)) => (v.to_string(), bounds(interval)),
             None => (String::new(), (String::new(), String::new())),
         };
+        let (p, (p_low, p_high)) = with_bounds(a.qt_better);
+        let (paper_iqm, (paper_low, paper_high)) = with_bounds(a.iqm_paper_best);
+        let (paper_p, (paper_p_low, paper_p_high)) = with_bounds(a.qt_better_paper_best);
         out.write_record([
             table.name,
             &preset.name,
@@ -243,6 +299,12 @@ pub fn csv(table: &Table, preset: &Preset, records: &[RunRecord]) -> String {
             &p,
             &p_low,
             &p_high,
+            &paper_iqm,
+            &paper_low,
+            &paper_high,
+            &paper_p,
+            &paper_p_low,
+            &paper_p_high,
         ])
         .expect("writing to memory");
     }
@@ -386,6 +448,41 @@ mod tests {
         assert_eq!(&rows[0][10], "0.625");
         let picture = profile_svg(&t, &preset("smoke").unwrap(), &r).unwrap();
         assert!(picture.contains("QT (3 runs)") && picture.contains("DT (3 runs)"));
+    }
+
+    #[test]
+    fn the_paper_style_best_is_aggregated_only_where_every_run_has_it() {
+        let t = table("stitching").unwrap();
+        let mut r = records(&[
+            ("umaze", "QT", 0, 30.0),
+            ("umaze", "QT", 1, 50.0),
+            ("umaze", "DT", 0, 20.0),
+            ("umaze", "DT", 1, 40.0),
+        ]);
+        let md = markdown(&t, &r);
+        assert!(!md.contains("paper-style"), "{md}");
+        // Paper-style bests: QT 90, 70; DT 60, 100 → QT above in 2 of 4 pairs.
+        for (record, best) in r.iter_mut().zip([90.0, 70.0, 60.0, 100.0]) {
+            record.train_result = serde_json::json!({"summary": {"paper_evaluations": [
+                [1, {"mean_normalized": best}]
+            ]}});
+        }
+        let all = aggregates(&t, &r);
+        assert_eq!(all[1].iqm_paper_best.unwrap().0, 80.0);
+        assert_eq!(all[0].qt_better_paper_best.unwrap().0, 0.5);
+        assert_eq!(all[0].qt_better.unwrap().0, 0.75);
+        let md = markdown(&t, &r);
+        assert!(md.contains("| IQM, *paper-style best* | 80.0 ["), "{md}");
+        assert!(
+            md.contains("| P(QT > X), *paper-style best* | 0.50 ["),
+            "{md}"
+        );
+        // One DT run without the schedule: DT has no paper-style aggregate, nor QT over DT.
+        r[3].train_result = serde_json::Value::Null;
+        let all = aggregates(&t, &r);
+        assert_eq!(all[0].iqm_paper_best, None);
+        assert_eq!(all[0].qt_better_paper_best, None);
+        assert!(all[1].iqm_paper_best.is_some());
     }
 
     #[test]

@@ -16,8 +16,8 @@ use qtbench_datasets::format::write_atomic;
 use crate::ablate::options::Options;
 use crate::ablate::queue::{RunQueue, StageKey, Staged};
 use crate::ablate::report::{self, RunRecord};
-use crate::ablate::report_aggregate;
 use crate::ablate::{self as plan, Preset, Run, Table};
+use crate::ablate::{report_aggregate, report_protocol};
 
 /// A sibling binary of this one (`collect`, `train`). Under `cargo run --bin ablate`, which
 /// builds only this binary, the siblings are built on first use with the same cargo, profile
@@ -743,6 +743,7 @@ pub(crate) fn write_report(results: &Path, table: &Table, preset: &Preset) -> Re
     fs::create_dir_all(&dir)?;
     let mut md = report::markdown(table, preset, &records);
     md.push_str(&report_aggregate::markdown(table, &records));
+    md.push_str(&report_protocol::markdown(table, &records));
     write_atomic(&dir.join("report.md"), md.as_bytes())?;
     write_atomic(
         &dir.join("report.csv"),

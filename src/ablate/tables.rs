@@ -86,10 +86,11 @@ impl Table {
 }
 
 /// Every table's name, in `ablate list` order.
-pub const TABLE_NAMES: [&str; 7] = [
+pub const TABLE_NAMES: [&str; 8] = [
     "main",
     "stitching",
     "sparse-reward",
+    "protocol",
     "components",
     "eta",
     "horizon",
@@ -102,6 +103,7 @@ pub fn table(name: &str) -> Result<Table, String> {
         "main" => Ok(main_results()),
         "stitching" => Ok(stitching()),
         "sparse-reward" => Ok(sparse_reward()),
+        "protocol" => Ok(protocol()),
         "components" => Ok(components()),
         "eta" => Ok(eta()),
         "horizon" => Ok(horizon()),
@@ -462,6 +464,125 @@ fn sparse_reward() -> Table {
     ))
 }
 
+/// How many 10-episode evaluations the official QT code's run of `dataset` makes (its
+/// `run.sh` and `experiment.py`): one after each 1000-step iteration until
+/// `iter >= early_epoch`, so 51 on maze2d (`--early_epoch 50`) and 101 on the bodies (the
+/// default `--early_epoch 100`; halfcheetah-medium-expert alone runs 10 iterations of 10000).
+pub fn official_evaluations(dataset: &str) -> usize {
+    if qtbench_envs::EnvFamily::is_maze(dataset) {
+        51
+    } else if dataset.starts_with("halfcheetah-like-medium-expert") {
+        10
+    } else {
+        101
+    }
+}
+
+/// The paper's protocol beside qtbench's: the stitching table's eight mazes and Table 5's six
+/// dense-reward bodies, for QT, DT and IQL, every run also evaluated on the official code's
+/// schedule ([`official_evaluations`] evaluations of 10 episodes), so each cell reports the
+/// last evaluation, the best of the main ones and the paper's best of the short ones. The
+/// paper numbers are Table 4's and Table 5's (QT, DT) and Table 1's (IQL, where it has them).
+fn protocol() -> Table {
+    const N: Option<f64> = None;
+    // (row, dataset, paper: QT, DT, IQL)
+    let rows: [(&str, &str, [Option<f64>; 3]); 14] = [
+        ("open", "maze2d-open-v0", [Some(497.9), Some(196.4), N]),
+        (
+            "umaze",
+            "maze2d-umaze-v1",
+            [Some(105.4), Some(31.0), Some(42.1)],
+        ),
+        (
+            "medium",
+            "maze2d-medium-v1",
+            [Some(172.0), Some(8.2), Some(34.9)],
+        ),
+        (
+            "large",
+            "maze2d-large-v1",
+            [Some(240.1), Some(2.3), Some(61.7)],
+        ),
+        (
+            "open-dense",
+            "maze2d-open-dense-v0",
+            [Some(608.4), Some(346.2), N],
+        ),
+        (
+            "umaze-dense",
+            "maze2d-umaze-dense-v1",
+            [Some(103.1), Some(-6.8), N],
+        ),
+        (
+            "medium-dense",
+            "maze2d-medium-dense-v1",
+            [Some(111.9), Some(31.5), N],
+        ),
+        (
+            "large-dense",
+            "maze2d-large-dense-v1",
+            [Some(177.2), Some(45.3), N],
+        ),
+        (
+            "halfcheetah-medium",
+            "halfcheetah-like-medium-v0",
+            [Some(51.4), Some(42.6), Some(47.4)],
+        ),
+        (
+            "hopper-medium",
+            "hopper-like-medium-v0",
+            [Some(96.3), Some(67.6), Some(66.3)],
+        ),
+        (
+            "walker2d-medium",
+            "walker2d-like-medium-v0",
+            [Some(88.8), Some(74.0), Some(78.3)],
+        ),
+        (
+            "halfcheetah-medium-replay",
+            "halfcheetah-like-medium-replay-v0",
+            [Some(48.9), Some(36.6), Some(44.2)],
+        ),
+        (
+            "hopper-medium-replay",
+            "hopper-like-medium-replay-v0",
+            [Some(102.0), Some(82.7), Some(94.7)],
+        ),
+        (
+            "walker2d-medium-replay",
+            "walker2d-like-medium-replay-v0",
+            [Some(98.5), Some(66.6), Some(73.9)],
+        ),
+    ];
+    let columns = [("QT", Method::Qt), ("DT", Method::Dt), ("IQL", Method::Iql)];
+    let mut cells = Vec::new();
+    for (row, dataset, paper) in rows {
+        let evaluations = official_evaluations(dataset).to_string();
+        for ((column, method), paper) in columns.iter().zip(paper) {
+            cells.push(Cell {
+                row: row.to_string(),
+                column: column.to_string(),
+                dataset: dataset.to_string(),
+                method: *method,
+                args: plain(&["--paper-evals", &evaluations]),
+                paper,
+            });
+        }
+    }
+    let mazes = rows[..8].iter().map(|r| r.0.to_string()).collect();
+    let bodies = rows[8..].iter().map(|r| r.0.to_string()).collect();
+    Table {
+        name: "protocol",
+        title: "The paper's protocol beside ours: last, best, and the official schedule's best",
+        rows: rows.iter().map(|r| r.0.to_string()).collect(),
+        columns: columns.iter().map(|c| c.0.to_string()).collect(),
+        cells,
+        beyond_paper: Vec::new(),
+        parts: vec![("Maze2D".to_string(), mazes), ("Gym".to_string(), bodies)],
+        arms: ArmAxis::Columns,
+    }
+}
+
 /// Table 3: QT's components on walker2d-like medium-replay. Every row is `train --method qt`
 /// with parts switched off, so the rows differ only in the components (BC's policy is the
 /// same transformer without return tokens, trained with QT's optimiser, not `--method bc`'s
@@ -733,5 +854,46 @@ mod tests {
         assert_eq!(bc_q.paper, Some(82.2));
         assert_eq!(bc_q.args, plain(&["--set", "condition_on_return=false"]));
         assert!(t.cells.iter().all(|c| c.method == "qt"));
+    }
+
+    #[test]
+    fn the_protocol_table_reruns_the_stitching_mazes_and_dense_bodies_on_the_official_schedule() {
+        let protocol = table("protocol").unwrap();
+        let stitching = table("stitching").unwrap();
+        let sparse = table("sparse-reward").unwrap();
+        let main = table("main").unwrap();
+        assert_eq!(protocol.cells.len(), 14 * 3);
+        assert_eq!(protocol.rows[..8], stitching.rows[..]);
+        for cell in &protocol.cells {
+            let evaluations = if cell.dataset.starts_with("maze2d-") {
+                "51"
+            } else {
+                "101"
+            };
+            assert_eq!(
+                cell.args,
+                plain(&["--paper-evals", evaluations]),
+                "{cell:?}"
+            );
+            // QT and DT: Table 4's or Table 5's dense number for the same dataset; IQL:
+            // Table 1's, where it has one.
+            let source = if cell.method == Method::Iql {
+                main.cells
+                    .iter()
+                    .find(|c| c.dataset == cell.dataset && c.method == Method::Iql)
+            } else {
+                stitching
+                    .cells
+                    .iter()
+                    .chain(&sparse.cells)
+                    .find(|c| c.dataset == cell.dataset && c.column == cell.column)
+            };
+            assert_eq!(cell.paper, source.and_then(|c| c.paper), "{cell:?}");
+        }
+        assert_eq!(
+            official_evaluations("halfcheetah-like-medium-expert-v0"),
+            10
+        );
+        assert_eq!(protocol.parts.len(), 2);
     }
 }

@@ -14,6 +14,8 @@ use qtbench_agent::presets::{
 use qtbench_agent::targets::TargetKind;
 use qtbench_agent::{CqlConfig, DeviceChoice, IqlConfig, Method, QtConfig, Selection, Td3BcConfig};
 use qtbench_datasets::Manifest;
+
+use super::paper_schedule::PaperSchedule;
 use serde::{de::DeserializeOwned, Serialize};
 
 /// `--method`: the workspace's method names, each with its line in `--help`.
@@ -150,6 +152,16 @@ pub struct Args {
     pub(crate) eval_every: Option<usize>,
     #[arg(long, default_value_t = 10)]
     pub(crate) eval_episodes: usize,
+    /// Also evaluate on the official QT code's schedule: this many short evaluations spread
+    /// evenly over the run (⌈i · steps / N⌉ for i = 1..N; the official runs make 51 on maze2d
+    /// and 101 on the bodies), each on new start states, logged as `paper_eval` and kept in
+    /// result.json apart from the main evaluations; their best is the paper's statistic.
+    /// They leave training as it is.
+    #[arg(long, value_name = "N")]
+    pub(crate) paper_evals: Option<usize>,
+    /// Episodes of each of those evaluations (the official code's 10).
+    #[arg(long, default_value_t = 10)]
+    pub(crate) paper_eval_episodes: usize,
     /// Output directory [default: results/train/<dataset>-<method>-s<seed>].
     #[arg(long)]
     pub(crate) out: Option<PathBuf>,
@@ -164,6 +176,15 @@ pub struct Args {
     /// fields are those `result.json` lists under "config". Repeatable.
     #[arg(long = "set", value_name = "FIELD=VALUE")]
     pub(crate) overrides: Vec<String>,
+}
+
+impl Args {
+    /// The official schedule `--paper-evals` asks for, checked.
+    pub(crate) fn paper_schedule(&self) -> Result<Option<PaperSchedule>> {
+        self.paper_evals
+            .map(|n| PaperSchedule::new(n, self.paper_eval_episodes))
+            .transpose()
+    }
 }
 
 pub(crate) fn config_from(args: &Args, manifest: &Manifest) -> Result<QtConfig> {

@@ -16,6 +16,7 @@ use qtbench_datasets::Dataset;
 use super::args::Args;
 use super::driver::{drive, resume_hint, start_summary};
 use super::learner::{Learner, TransitionLearner};
+use super::paper_schedule::PaperSchedule;
 use super::plan::RunPlan;
 use super::summary::RunSummary;
 use qtbench_agent::Method;
@@ -36,6 +37,7 @@ pub(crate) fn cql_stage(
     dataset: &Dataset,
     config: &CqlConfig,
     eval_every: usize,
+    paper: Option<PaperSchedule>,
     record: Option<&Path>,
     restart: bool,
     device: &Device,
@@ -47,6 +49,11 @@ pub(crate) fn cql_stage(
         "eval_episodes": args.eval_episodes,
         "eval_every": eval_every,
     });
+    // A stage evaluated on the official schedule too is another stage (none stays out of the
+    // key, which keeps the keys of stages cached before the schedule existed).
+    if let Some(paper) = paper {
+        key["paper_schedule"] = serde_json::json!(paper);
+    }
     // Results are reproducible per device: a stage trained elsewhere is another stage (cpu
     // stays out of the key, which keeps the keys of stages trained before `--device`).
     if args.device != DeviceChoice::Cpu {
@@ -106,6 +113,8 @@ pub(crate) fn cql_stage(
         label: format!("CQL {}", manifest.dataset),
         steps: config.steps,
         eval_every,
+        paper,
+        seed: config.seed,
         config: serde_json::to_value(config)?,
         extra: serde_json::json!({
             "dataset_sha256": manifest.sha256,

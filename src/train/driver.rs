@@ -11,7 +11,7 @@ use qtbench_agent::EvalResult;
 use qtbench_datasets::format::write_atomic;
 use qtbench_datasets::Manifest;
 
-use super::learner::Learner;
+use super::learner::{Episodes, Learner};
 use super::plan::RunPlan;
 use super::sinks::RunSinks;
 use super::summary::RunSummary;
@@ -31,7 +31,7 @@ pub(crate) fn truncate_log(path: &Path, steps_done: usize) -> Result<()> {
                 Some("train") => v["metrics"]["step"]
                     .as_u64()
                     .is_some_and(|s| (s as usize) < steps_done),
-                Some("eval" | "critic") => {
+                Some("eval" | "paper_eval" | "critic") => {
                     v["step"].as_u64().is_some_and(|s| s as usize <= steps_done)
                 }
                 _ => false,
@@ -43,7 +43,10 @@ pub(crate) fn truncate_log(path: &Path, steps_done: usize) -> Result<()> {
 }
 
 /// The loop every method shares: train, log every 10 steps, evaluate and checkpoint every
-/// `eval_every` steps and at the end, then write `result.json` atomically.
+/// `eval_every` steps and at the end, then write `result.json` atomically. The official
+/// schedule's evaluations (`plan.paper`) run before the main one of the same step, so the
+/// checkpoint after it holds them; they neither checkpoint nor probe the critic, and no
+/// evaluation touches what training draws, so they leave the run's training as it was.
 pub(crate) fn drive(
     learner: &mut dyn Learner,
     summary: RunSummary,
@@ -52,6 +55,16 @@ pub(crate) fn drive(
 ) -> Result<RunSummary> {
     let mut summary = summary;
     let mut sinks = RunSinks::open(plan, manifest, learner.step())?;
+    // The official schedule's steps still ahead (a resumed run's summary has the others).
+    let mut paper_steps: Vec<(usize, usize)> = plan
+        .paper
+        .map(|p| p.steps(plan.steps))
+        .unwrap_or_default()
+        .into_iter()
+        .enumerate()
+        .filter(|&(_, step)| step > learner.step())
+        .rev()
+        .collect();
     let mut mark = Instant::now();
     while learner.step() < plan.steps {
         let report = learner.train_step();
@@ -59,9 +72,23 @@ pub(crate) fn drive(
         if done.is_multiple_of(10) || done == plan.steps {
             sinks.train(done, report)?;
         }
+        if let (Some(schedule), Some(&(index, step))) = (plan.paper, paper_steps.last()) {
+            if step == done {
+                paper_steps.pop();
+                let started = Instant::now();
+                let episodes = Episodes {
+                    count: schedule.episodes,
+                    first_seed: schedule.first_seed(plan.seed, index),
+                };
+                let result = learner.evaluate(Some(episodes), &mut |_, _| {})?;
+                sinks.paper_evaluation(done, &result)?;
+                summary.paper_evaluations.push((done, result));
+                summary.paper_evaluation_seconds += started.elapsed().as_secs_f64();
+            }
+        }
         if done.is_multiple_of(plan.eval_every) || done == plan.steps {
             let mut paths: Vec<Vec<[f32; 2]>> = Vec::new();
-            let result = learner.evaluate(&mut |_, obs| {
+            let result = learner.evaluate(None, &mut |_, obs| {
                 paths.resize(obs.len(), Vec::new());
                 for (e, o) in obs.iter().enumerate() {
                     paths[e].push([o[0], o[1]]);
@@ -193,18 +220,20 @@ mod tests {
         let path = dir.path().join("log.jsonl");
         let lines = [
             r#"{"kind":"train","metrics":{"step":9}}"#,
+            r#"{"kind":"paper_eval","step":10,"result":{}}"#,
             r#"{"kind":"eval","step":10,"result":{}}"#,
             r#"{"kind":"critic","step":10,"report":{}}"#,
             // Written after the checkpoint at step 10 by the interrupted run:
             r#"{"kind":"train","metrics":{"step":10}}"#,
             r#"{"kind":"train","metrics":{"step":19}}"#,
+            r#"{"kind":"paper_eval","step":20,"result":{}}"#,
             r#"{"kind":"eval","step":20,"result":{}}"#,
             "half a line",
         ];
         fs::write(&path, lines.join("\n")).unwrap();
         truncate_log(&path, 10).unwrap();
         let kept = fs::read_to_string(&path).unwrap();
-        assert_eq!(kept, format!("{}\n", lines[..3].join("\n")));
+        assert_eq!(kept, format!("{}\n", lines[..4].join("\n")));
         // No log yet: nothing to cut.
         truncate_log(&dir.path().join("none.jsonl"), 10).unwrap();
     }

@@ -96,12 +96,36 @@ pub(crate) trait Learner {
     /// One gradient step on the batch drawn for this step from the run's seed (so a resumed
     /// run draws the batches the interrupted one would have).
     fn train_step(&mut self) -> StepReport;
-    /// The evaluation protocol every method shares; `on_step` sees every environment step's
-    /// observations.
-    fn evaluate(&self, on_step: &mut dyn FnMut(usize, &[Vec<f32>])) -> Result<EvalResult>;
+    /// The evaluation protocol every method shares, on its own episodes or on `episodes`;
+    /// `on_step` sees every environment step's observations.
+    fn evaluate(
+        &self,
+        episodes: Option<Episodes>,
+        on_step: &mut dyn FnMut(usize, &[Vec<f32>]),
+    ) -> Result<EvalResult>;
     /// Diagnostics after an evaluation, if the method has any.
     fn diagnose(&self) -> Option<Diagnostic>;
     fn save(&self, summary: &RunSummary, dir: &Path) -> Result<()>;
+}
+
+/// Which episodes an evaluation plays instead of the protocol's own: `count` of them, episode e
+/// reset from `first_seed + e`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Episodes {
+    pub(crate) count: usize,
+    pub(crate) first_seed: u64,
+}
+
+/// `protocol` on `episodes` where given: everything but which episodes stays the same.
+fn on_episodes(protocol: &EvalConfig, episodes: Option<Episodes>) -> EvalConfig {
+    match episodes {
+        None => protocol.clone(),
+        Some(e) => EvalConfig {
+            episodes: e.count,
+            seed: e.first_seed,
+            ..protocol.clone()
+        },
+    }
 }
 
 /// The evaluation protocol: episodes, reset seeds and horizon are the same for every method
@@ -207,7 +231,11 @@ impl Learner for TransformerLearner {
         }
     }
 
-    fn evaluate(&self, on_step: &mut dyn FnMut(usize, &[Vec<f32>])) -> Result<EvalResult> {
+    fn evaluate(
+        &self,
+        episodes: Option<Episodes>,
+        on_step: &mut dyn FnMut(usize, &[Vec<f32>]),
+    ) -> Result<EvalResult> {
         let (policy, critic) = self.trainer.inference_models();
         let critic = critic.filter(|_| self.trainer.config.infer_with_q);
         Ok(evaluate(
@@ -215,7 +243,7 @@ impl Learner for TransformerLearner {
             critic.as_ref(),
             self.sampler.normalizer(),
             &self.manifest.reference_scores,
-            &self.eval,
+            &on_episodes(&self.eval, episodes),
             &self.device,
             on_step,
         )?)
@@ -303,13 +331,14 @@ impl TransitionData {
     fn evaluate(
         &self,
         actor: &impl StatePolicy,
+        episodes: Option<Episodes>,
         on_step: &mut dyn FnMut(usize, &[Vec<f32>]),
     ) -> Result<EvalResult> {
         Ok(evaluate_actor(
             actor,
             self.sampler.normalizer(),
             &self.manifest.reference_scores,
-            &self.eval,
+            &on_episodes(&self.eval, episodes),
             &self.device,
             on_step,
         )?)
@@ -398,8 +427,13 @@ impl<T: TransitionTrainer> Learner for TransitionLearner<T> {
         }
     }
 
-    fn evaluate(&self, on_step: &mut dyn FnMut(usize, &[Vec<f32>])) -> Result<EvalResult> {
-        self.data.evaluate(&self.trainer.models().0, on_step)
+    fn evaluate(
+        &self,
+        episodes: Option<Episodes>,
+        on_step: &mut dyn FnMut(usize, &[Vec<f32>]),
+    ) -> Result<EvalResult> {
+        self.data
+            .evaluate(&self.trainer.models().0, episodes, on_step)
     }
 
     fn diagnose(&self) -> Option<Diagnostic> {

@@ -6,6 +6,7 @@ mod args;
 mod cql_stage;
 mod driver;
 mod learner;
+mod paper_schedule;
 mod plan;
 mod run;
 mod sinks;

@@ -25,8 +25,17 @@ pub(crate) fn print_result(
 ) {
     let (ls, last) = summary.last.as_ref().expect("at least one evaluation");
     let (bs, best) = summary.best.as_ref().expect("at least one evaluation");
+    let paper = summary.paper_best().map_or(String::new(), |(step, best)| {
+        format!(
+            ", paper-style best (step {step}, best of {} evaluations of {} episodes) {:.1} ± {:.1}",
+            summary.paper_evaluations.len(),
+            best.episode_lengths.len(),
+            best.mean_normalized,
+            best.stderr_normalized
+        )
+    });
     println!(
-        "{} {} seed {seed}: last (step {ls}) {:.1} ± {:.1}, best (step {bs}, selected on evaluation returns) {:.1} ± {:.1} -> {}",
+        "{} {} seed {seed}: last (step {ls}) {:.1} ± {:.1}, best (step {bs}, selected on evaluation returns) {:.1} ± {:.1}{paper} -> {}",
         manifest.dataset,
         method.as_str().to_uppercase(),
         last.mean_normalized,
@@ -108,6 +117,7 @@ fn refuse_misplaced_flags(args: &Args) -> Result<()> {
     if args.eval_every == Some(0) || args.cql_eval_every == Some(0) || args.cql_steps == Some(0) {
         bail!("--eval-every, --cql-eval-every and --cql-steps must be positive");
     }
+    args.paper_schedule()?;
     Ok(())
 }
 
@@ -135,6 +145,7 @@ fn train_cql(run: &RunContext) -> Result<()> {
         run.dataset,
         &config,
         eval_every,
+        args.paper_schedule()?,
         args.record.as_deref(),
         args.restart,
         run.device,
@@ -172,6 +183,8 @@ fn train_transitions<T: TransitionTrainer>(
         label: format!("{label} {}", manifest.dataset),
         steps,
         eval_every: args.eval_every.unwrap_or((steps / 5).max(1)),
+        paper: args.paper_schedule()?,
+        seed,
         config: serde_json::to_value(config)?,
         extra: run_extra(args),
         record: args.record.as_deref(),
@@ -213,6 +226,8 @@ fn train_transformer(run: &RunContext) -> Result<()> {
         ),
         steps: config.steps,
         eval_every: args.eval_every.unwrap_or((config.steps / 5).max(1)),
+        paper: args.paper_schedule()?,
+        seed: config.seed,
         config: serde_json::to_value(&config)?,
         extra,
         record: args.record.as_deref(),
@@ -238,7 +253,10 @@ fn qdt_relabelling(
         }
         (None, None) => (cql.steps / 5).max(1),
     };
-    let (stage, _) = cql_stage(args, dataset, &cql, eval_every, None, false, run.device)?;
+    // The stage is QDT's value, not the run reported: the official schedule evaluates its DT.
+    let (stage, _) = cql_stage(
+        args, dataset, &cql, eval_every, None, None, false, run.device,
+    )?;
     let rtg = relabelled_returns(&stage, dataset, &cql, run.device)?;
     let raised = raised_returns(dataset, &rtg);
     let fraction = raised.0 as f64 / rtg.len().max(1) as f64;

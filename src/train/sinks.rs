@@ -123,6 +123,26 @@ impl RunSinks {
         Ok(())
     }
 
+    /// One of the official schedule's evaluations: a `paper_eval` log record and its score,
+    /// no line (there are dozens).
+    #[cfg_attr(not(feature = "rerun"), allow(unused_variables))]
+    pub(crate) fn paper_evaluation(&mut self, step: usize, result: &EvalResult) -> Result<()> {
+        writeln!(
+            self.log,
+            "{}",
+            serde_json::json!({"kind": "paper_eval", "step": step, "result": result})
+        )?;
+        #[cfg(feature = "rerun")]
+        if let Some(rec) = &self.recording {
+            rec.set_time_sequence("step", step as i64);
+            rec.log(
+                "eval/paper_schedule_score",
+                &rerun::Scalars::single(result.mean_normalized),
+            )?;
+        }
+        Ok(())
+    }
+
     /// The critic probe after an evaluation: its line, a `critic` log record, its scalars.
     pub(crate) fn diagnostic(&mut self, step: usize, diagnostic: &Diagnostic) -> Result<()> {
         self.emit(

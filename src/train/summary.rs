@@ -21,9 +21,20 @@ pub(crate) struct RunSummary {
     /// reports it; labelled as such).
     pub(crate) best: Option<(usize, EvalResult)>,
     pub(crate) train_seconds: f64,
+    /// The official code's short evaluations (`--paper-evals`), apart from the main ones: the
+    /// best of them is the statistic the paper reports.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub(crate) paper_evaluations: Vec<(usize, EvalResult)>,
+    /// Seconds of `train_seconds` spent in those evaluations (what the schedule costs).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub(crate) paper_evaluation_seconds: f64,
     /// How the linear layers multiplied (absent: f32, as every run before bf16 existed).
     #[serde(default, skip_serializing_if = "is_f32")]
     pub(crate) matmul_precision: MatmulPrecision,
+}
+
+fn is_zero(seconds: &f64) -> bool {
+    *seconds == 0.0
 }
 
 fn is_f32(precision: &MatmulPrecision) -> bool {
@@ -43,5 +54,15 @@ impl RunSummary {
         }
         self.last = Some((step, result.clone()));
         self.evaluations.push((step, result));
+    }
+
+    /// The best of the official schedule's evaluations (the earlier on a tie), if it ran.
+    pub(crate) fn paper_best(&self) -> Option<&(usize, EvalResult)> {
+        self.paper_evaluations
+            .iter()
+            .fold(None, |best, e| match best {
+                Some(b) if b.1.mean_normalized >= e.1.mean_normalized => Some(b),
+                _ => Some(e),
+            })
     }
 }
