@@ -243,6 +243,25 @@ fn the_help_and_an_unknown_table_error_name_every_table() {
     }
 }
 
+/// `ablate list | head -0`: the reader is gone before `list` writes, and `list` ends
+/// quietly, not in a panic.
+#[test]
+fn a_listing_whose_reader_is_gone_ends_quietly() {
+    let results = tempfile::tempdir().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_ablate"))
+        .args(["list", "--preset", "smoke", "--results"])
+        .arg(results.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Closed while the child is still starting: its first line already meets a closed pipe.
+    drop(child.stdout.take());
+    let done = child.wait_with_output().unwrap();
+    assert!(done.status.success(), "{}", stderr(&done));
+    assert!(!stderr(&done).contains("panicked"), "{}", stderr(&done));
+}
+
 #[test]
 fn reproduce_sh_runs_every_table() {
     let script =

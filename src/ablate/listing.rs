@@ -2,6 +2,7 @@
 //! `ablate curves`.
 
 use qtbench_agent::Method;
+use std::io::Write;
 use std::path::Path;
 
 use anyhow::{anyhow, Result};
@@ -124,9 +125,32 @@ pub(crate) fn run_seconds(
 }
 
 pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Result<()> {
-    println!("preset {}: {}", preset.name, serde_json::to_string(preset)?);
-    println!("presets: {}", PRESET_NAMES.join(", "));
-    println!("budget rule: {}", preset.budget_description());
+    match write_list(&mut std::io::stdout().lock(), results, only, preset) {
+        // `ablate list | head` closes the pipe early: nothing is wrong.
+        Err(e)
+            if e.downcast_ref::<std::io::Error>().map(std::io::Error::kind)
+                == Some(std::io::ErrorKind::BrokenPipe) =>
+        {
+            Ok(())
+        }
+        other => other,
+    }
+}
+
+fn write_list(
+    out: &mut impl Write,
+    results: &Path,
+    only: Option<&str>,
+    preset: &Preset,
+) -> Result<()> {
+    writeln!(
+        out,
+        "preset {}: {}",
+        preset.name,
+        serde_json::to_string(preset)?
+    )?;
+    writeln!(out, "presets: {}", PRESET_NAMES.join(", "))?;
+    writeln!(out, "budget rule: {}", preset.budget_description())?;
     let elsewhere = all_records(results);
     for name in TABLE_NAMES {
         if only.is_some_and(|o| o != name) {
@@ -154,7 +178,8 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
             .iter()
             .filter(|r| !finished(r) && !copyable(r))
             .collect();
-        println!(
+        writeln!(
+        out,
             "\n{name}: {}\n  {} rows × {} columns = {} cells, {} runs at this preset ({} finished, {} to copy \
              from other tables' identical runs), {} on one job; {} for the {} runs left",
             table.title,
@@ -173,7 +198,7 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
                 ""
             ),
             left.len()
-        );
+        )?;
         let mut methods: Vec<Method> = Vec::new();
         for cell in &table.cells {
             if !methods.contains(&cell.method) {
@@ -209,8 +234,8 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
                 )
             })
             .collect();
-        println!("  per method: {}", per_method.join(", "));
-        println!("  datasets: {}", table.datasets().join(", "));
+        writeln!(out, "  per method: {}", per_method.join(", "))?;
+        writeln!(out, "  datasets: {}", table.datasets().join(", "))?;
         for cell in &table.cells {
             let args: Vec<String> = preset
                 .train_flags(cell)
@@ -220,14 +245,15 @@ pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Resul
                     plan::Arg::RtgFraction(f) => format!("--set rtg_targets=[{f:.3} × expert]"),
                 }))
                 .collect();
-            println!(
+            writeln!(
+                out,
                 "  {:<38} {:<14} {} --method {} {}",
                 cell.row,
                 cell.column,
                 cell.dataset,
                 cell.method,
                 args.join(" ")
-            );
+            )?;
         }
     }
     Ok(())
