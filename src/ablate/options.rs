@@ -20,6 +20,11 @@ pub struct Options {
     /// every run exactly once, so any scheduler can spread a table.
     #[arg(long, value_name = "i/N", global = true)]
     pub shard: Option<String>,
+    /// Train only the cells of these columns (labels as `list` prints them, comma-separated,
+    /// e.g. `--columns QT,IQL`): more seeds where a table's ordering is still open. Runs other
+    /// tables or presets already have are copied for every column all the same.
+    #[arg(long, value_name = "LABEL,…", value_delimiter = ',', global = true)]
+    pub columns: Vec<String>,
     /// Runs side by side, each on cores/J threads [default: the core count, one thread each,
     /// which measured faster than one run on every core: docs/ablations.md#records-resume-and-shards].
     #[arg(long, global = true)]

@@ -333,10 +333,12 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
                         } else {
                             last
                         };
-                        let partial = if s.seeds.len() < preset.seeds.len() {
-                            format!(" [{} of {} seeds]", s.seeds.len(), preset.seeds.len())
-                        } else {
-                            String::new()
+                        let partial = match s.seeds.len().cmp(&preset.seeds.len()) {
+                            std::cmp::Ordering::Less => {
+                                format!(" [{} of {} seeds]", s.seeds.len(), preset.seeds.len())
+                            }
+                            std::cmp::Ordering::Equal => String::new(),
+                            std::cmp::Ordering::Greater => format!(" [{} seeds]", s.seeds.len()),
                         };
                         let same_as_dt = if relabelled_nothing(records, row, column) {
                             " ≡ DT"

@@ -283,6 +283,7 @@ fn pending_runs(args: &Options, table: &Table, preset: &Preset, dir: &Path) -> R
     }
     // After superseding, so a copy is never moved away as out of date.
     let (pending, adopted) = adopt_shared(&args.results, dir, table, preset, pending)?;
+    let pending = only_columns(table, &args.columns, pending)?;
     eprintln!(
         "{}: {} runs planned at preset {}, {} in this shard, {} to do{}",
         table.name,
@@ -499,6 +500,22 @@ impl<'a> Workers<'a> {
         }
         Ok(())
     }
+}
+
+/// `pending` cut to the cells of `columns` (all of them when it is empty); a label the table
+/// lacks is an error naming the ones it has.
+fn only_columns(table: &Table, columns: &[String], pending: Vec<Run>) -> Result<Vec<Run>> {
+    if let Some(unknown) = columns.iter().find(|c| !table.columns.contains(c)) {
+        anyhow::bail!(
+            "--columns: the {} table has no column `{unknown}`; its columns: {}",
+            table.name,
+            table.columns.join(", ")
+        );
+    }
+    Ok(pending
+        .into_iter()
+        .filter(|run| columns.is_empty() || columns.contains(&table.cells[run.cell].column))
+        .collect())
 }
 
 /// Every current record of the tables other than `table` at `preset`, by the key it was
@@ -780,6 +797,50 @@ mod tests {
     use crate::ablate::presets::preset;
     use crate::ablate::report::{self, record_of, RunRecord};
     use crate::ablate::tables::table;
+
+    #[test]
+    fn more_seeds_keep_the_seeds_a_table_has_and_train_only_the_columns_asked_for() {
+        let results = tempfile::tempdir().unwrap();
+        let quick = preset("quick").unwrap();
+        let stitching = table("stitching").unwrap();
+        let quick_dir = table_dir(results.path(), &stitching, &quick);
+        std::fs::create_dir_all(&quick_dir).unwrap();
+        let record = record_of(&stitching, "umaze", "QT", 0, &quick);
+        std::fs::write(
+            quick_dir.join("umaze--QT-s0.json"),
+            serde_json::to_vec(&record.sealed()).unwrap(),
+        )
+        .unwrap();
+        // Two more seeds are the same table directory: its finished seeds stay finished.
+        let five = quick
+            .clone()
+            .with_overrides(&["seeds=[0,1,2,3,4]".into()])
+            .unwrap();
+        assert_eq!(table_dir(results.path(), &stitching, &five), quick_dir);
+        #[derive(clap::Parser)]
+        struct Command {
+            #[command(flatten)]
+            options: Options,
+        }
+        let options = <Command as clap::Parser>::try_parse_from([
+            "ablate",
+            "--results",
+            results.path().to_str().unwrap(),
+            "--columns",
+            "QT,IQL",
+        ])
+        .unwrap()
+        .options;
+        let pending = pending_runs(&options, &stitching, &five, &quick_dir).unwrap();
+        assert_eq!(pending.len(), 8 * 2 * 5 - 1);
+        assert!(pending
+            .iter()
+            .all(|r| ["QT", "IQL"].contains(&stitching.cells[r.cell].column.as_str())));
+        let unknown = only_columns(&stitching, &["BC".to_string()], Vec::new()).unwrap_err();
+        assert!(unknown.to_string().contains("no column `BC`"), "{unknown}");
+        let runs = plan(&stitching, &five);
+        assert_eq!(only_columns(&stitching, &[], runs.clone()).unwrap(), runs);
+    }
 
     #[test]
     fn a_run_another_table_trained_with_the_same_key_is_copied_not_trained_again() {
