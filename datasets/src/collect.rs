@@ -1,24 +1,28 @@
 //! Dataset collection by id: picks the behaviour generator, runs it and writes the manifest.
 //!
-//! Ids: maze2d env ids (`maze2d-umaze-v1`, …), locomotion datasets
+//! Ids: maze2d env ids (`maze2d-umaze-v1`, …; `maze2d-umaze-stitch-v0`, … for the stitch
+//! data), locomotion datasets
 //! (`hopper-like-medium-replay-v0`, …), and any of them with `-delayed` appended, which
 //! collects the same data and moves each episode's return onto its last step.
 
 use std::path::PathBuf;
 
 use qtbench_envs::make_maze2d;
+use qtbench_envs::maze2d::Maze2dEnv;
 use serde::{Deserialize, Serialize};
 
 use crate::format::{
     GeneratorInfo, Manifest, RewardRelabel, TrajectorySplit, Transitions, FORMAT_VERSION,
-    LOCOMOTION_GENERATOR, MAZE2D_GENERATOR,
+    LOCOMOTION_GENERATOR, MAZE2D_GENERATOR, MAZE2D_STITCH_GENERATOR,
 };
 use crate::ids::{CollectError, DELAYED_SUFFIX};
 use crate::locomotion::{
     behaviour_policies, collect_locomotion, ArsProgress, LocomotionCollectConfig,
     LocomotionDatasetId,
 };
-use crate::maze2d::{collect_maze2d, Maze2dCollectConfig};
+use crate::maze2d::{
+    collect_maze2d, collect_maze2d_stitch, Maze2dCollectConfig, StitchCollectConfig,
+};
 use crate::reference::reference_scores;
 use crate::relabel::relabel_delayed;
 
@@ -100,6 +104,9 @@ pub fn collect(
         return collect_locomotion_dataset(&id, options, progress);
     }
     let mut env = make_maze2d(dataset_id).map_err(|_| unknown(dataset_id))?;
+    if !env.task_starts().is_empty() {
+        return collect_stitch(dataset_id, &env, options, progress);
+    }
     let mut config = Maze2dCollectConfig::d4rl_default(env.layout());
     config.seed = options.seed;
     if let Some(n) = options.transitions {
@@ -112,12 +119,24 @@ pub fn collect(
     let data = collect_maze2d(&mut env, &config, &mut |done| {
         progress(CollectProgress::Collecting { done, total })
     })?;
+    maze_dataset(dataset_id, MAZE2D_GENERATOR, &config, options, data)
+}
+
+/// A maze dataset's manifest beside its data: split at goal switches, with the references of
+/// its environment (the dataset id).
+fn maze_dataset(
+    dataset_id: &str,
+    generator: &str,
+    config: &impl Serialize,
+    options: &CollectOptions,
+    data: Transitions,
+) -> Result<(Manifest, Transitions), CollectError> {
     let manifest = manifest(
         dataset_id,
         dataset_id,
         GeneratorInfo::current(
-            MAZE2D_GENERATOR,
-            serde_json::to_value(&config).expect("config serialises"),
+            generator,
+            serde_json::to_value(config).expect("config serialises"),
         ),
         options.seed,
         &data,
@@ -125,6 +144,32 @@ pub fn collect(
         reference_scores(dataset_id)?,
     );
     Ok((manifest, data))
+}
+
+/// A stitch dataset: pieces collected in the same maze with D4RL's starts, evaluated on the
+/// stitching tasks of `tasks` (whose id the manifest names and whose references it carries).
+fn collect_stitch(
+    dataset_id: &str,
+    tasks: &Maze2dEnv,
+    options: &CollectOptions,
+    progress: &mut dyn FnMut(CollectProgress),
+) -> Result<(Manifest, Transitions), CollectError> {
+    let mut config = StitchCollectConfig::new(
+        Maze2dCollectConfig::d4rl_default(tasks.layout()).transitions,
+        options.seed,
+    );
+    if let Some(n) = options.transitions {
+        config.transitions = n;
+    }
+    if let Some(noise) = options.action_noise {
+        config.action_noise = noise;
+    }
+    let mut pieces = Maze2dEnv::new(dataset_id, tasks.layout().clone(), tasks.reward_kind());
+    let total = config.transitions;
+    let data = collect_maze2d_stitch(&mut pieces, &config, &mut |done| {
+        progress(CollectProgress::Collecting { done, total })
+    })?;
+    maze_dataset(dataset_id, MAZE2D_STITCH_GENERATOR, &config, options, data)
 }
 
 fn collect_locomotion_dataset(

@@ -24,10 +24,16 @@ pub const DATA_FILE: &str = "data.npz";
 ///
 /// maze2d v2: D4RL's integer-qpos geometry, fly-through "reached" rule and gridcraft's tie
 /// order. Locomotion v2: Walker2d-v5 foot friction, fingerprinted policy cache.
-pub const GENERATORS: [(&str, u32); 2] = [(MAZE2D_GENERATOR, 2), (LOCOMOTION_GENERATOR, 2)];
+pub const GENERATORS: [(&str, u32); 3] = [
+    (MAZE2D_GENERATOR, 2),
+    (MAZE2D_STITCH_GENERATOR, 1),
+    (LOCOMOTION_GENERATOR, 2),
+];
 
 /// Name of the maze2d planner-and-controller generator in manifests.
 pub const MAZE2D_GENERATOR: &str = "maze2d-waypoint-planner";
+/// Name of the maze2d stitch-piece generator (short planner episodes) in manifests.
+pub const MAZE2D_STITCH_GENERATOR: &str = "maze2d-stitch-pieces";
 /// Name of the locomotion ARS-policy generator in manifests.
 pub const LOCOMOTION_GENERATOR: &str = "ars-linear-policy";
 

@@ -4,7 +4,7 @@ use crate::delayed::{DelayedReward, DELAYED_SUFFIX};
 use crate::env::{Env, EnvError};
 use crate::family::{EnvFamily, MAZE2D_PREFIX};
 use crate::locomotion::{self, LocomotionEnv, LOCOMOTION_IDS};
-use crate::maze2d::{Maze2dEnv, MazeLayout, RewardKind, LAYOUT_NAMES};
+use crate::maze2d::{Maze2dEnv, MazeLayout, RewardKind, LAYOUT_NAMES, STITCH_LAYOUT_NAMES};
 
 /// What the registry knows about an id without building the environment.
 #[derive(Debug, Clone, PartialEq)]
@@ -22,6 +22,10 @@ pub fn base_ids() -> Vec<String> {
         let layout = MazeLayout::by_name(name).expect("built-in layout");
         ids.push(format!("maze2d-{name}-v{}", layout.version));
         ids.push(format!("maze2d-{name}-dense-v{}", layout.version));
+    }
+    for name in STITCH_LAYOUT_NAMES {
+        ids.push(format!("maze2d-{name}-stitch-v{STITCH_VERSION}"));
+        ids.push(format!("maze2d-{name}-stitch-dense-v{STITCH_VERSION}"));
     }
     ids.extend(LOCOMOTION_IDS.iter().map(|id| id.to_string()));
     ids
@@ -42,19 +46,34 @@ fn unknown(id: &str) -> EnvError {
     }
 }
 
-/// Builds a maze2d environment by id (`maze2d-<layout>[-dense]-v<version>`).
+/// Version of the stitching-task ids (`maze2d-<layout>-stitch[-dense]-v0`): D4RL has none.
+pub const STITCH_VERSION: u32 = 0;
+
+/// Builds a maze2d environment by id: `maze2d-<layout>[-dense]-v<version>` (D4RL's), or
+/// `maze2d-<layout>-stitch[-dense]-v0` (the same maze and reward, episodes starting at its
+/// stitching tasks' cells).
 pub fn make_maze2d(id: &str) -> Result<Maze2dEnv, EnvError> {
     let rest = id.strip_prefix(MAZE2D_PREFIX).ok_or_else(|| unknown(id))?;
     let (body, version) = rest.rsplit_once("-v").ok_or_else(|| unknown(id))?;
-    let (name, reward_kind) = match body.strip_suffix("-dense") {
-        Some(name) => (name, RewardKind::Dense),
+    let (body, reward_kind) = match body.strip_suffix("-dense") {
+        Some(body) => (body, RewardKind::Dense),
         None => (body, RewardKind::Sparse),
     };
+    let (name, stitch) = match body.strip_suffix("-stitch") {
+        Some(name) => (name, true),
+        None => (body, false),
+    };
     let layout = MazeLayout::by_name(name).ok_or_else(|| unknown(id))?;
-    if version != layout.version.to_string() {
+    let expected = if stitch {
+        STITCH_VERSION
+    } else {
+        layout.version
+    };
+    if version != expected.to_string() || (stitch && !STITCH_LAYOUT_NAMES.contains(&name)) {
         return Err(unknown(id));
     }
-    Ok(Maze2dEnv::new(id, layout, reward_kind))
+    let env = Maze2dEnv::new(id, layout, reward_kind);
+    Ok(if stitch { env.with_stitch_tasks() } else { env })
 }
 
 /// Builds a locomotion task by id (`hopper-like-v0`, …).
@@ -111,7 +130,9 @@ mod tests {
     #[test]
     fn every_listed_id_builds_and_reports_itself() {
         let ids = ids();
-        assert_eq!(ids.len(), 22);
+        // 8 D4RL mazes, 6 stitching-task mazes and 3 bodies, each also delayed.
+        assert_eq!(ids.len(), 34);
+        assert!(ids.contains(&"maze2d-medium-stitch-dense-v0-delayed".to_string()));
         assert!(ids.contains(&"hopper-like-v0-delayed".to_string()));
         assert!(ids.contains(&"maze2d-umaze-v1-delayed".to_string()));
         assert!(ids.contains(&"maze2d-open-v0".to_string()));

@@ -55,12 +55,8 @@ pub fn collect_maze2d(
     let noise = Normal::new(0.0f32, config.action_noise.max(0.0)).expect("valid noise");
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let mut controller = WaypointController::new(&layout);
-    let mut data = Transitions::new(4, 2);
     let n = config.transitions;
-    data.observations.reserve(4 * n);
-    data.next_observations.reserve(4 * n);
-    data.actions.reserve(2 * n);
-    data.goals.reserve(2 * n);
+    let mut data = maze_transitions(n);
 
     let first = env.reset(Some(config.seed));
     let mut state = [first[0], first[1], first[2], first[3]];
@@ -113,4 +109,14 @@ pub fn collect_maze2d(
         }
     }
     Ok(data)
+}
+
+/// Empty maze2d transitions (4-dimensional states, 2-dimensional actions) with room for `n`.
+pub(super) fn maze_transitions(n: usize) -> Transitions {
+    let mut data = Transitions::new(4, 2);
+    data.observations.reserve(4 * n);
+    data.next_observations.reserve(4 * n);
+    data.actions.reserve(2 * n);
+    data.goals.reserve(2 * n);
+    data
 }

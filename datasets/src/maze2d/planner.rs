@@ -6,8 +6,6 @@
 //! sweeps (the largest maze's longest path is 20 moves; a test checks). Equal-length paths are
 //! split as `np.argmax` splits equal Q-values: the first move in gridcraft's action order.
 
-use std::collections::VecDeque;
-
 use qtbench_envs::maze2d::{Cell, MazeLayout};
 
 /// Moves as (Δrow, Δcol) in gridcraft's action order (`grid_env.py`: UP = (0, −1),
@@ -29,20 +27,7 @@ impl GridPlanner {
         let (height, width) = (layout.height(), layout.width());
         let mut distance = vec![Vec::new(); width * height];
         for target in layout.free_cells() {
-            let mut field = vec![u32::MAX; width * height];
-            let mut queue = VecDeque::from([target]);
-            field[target.0 * width + target.1] = 0;
-            while let Some(cell) = queue.pop_front() {
-                let d = field[cell.0 * width + cell.1];
-                for next in neighbours(layout, cell) {
-                    let slot = &mut field[next.0 * width + next.1];
-                    if *slot == u32::MAX {
-                        *slot = d + 1;
-                        queue.push_back(next);
-                    }
-                }
-            }
-            distance[target.0 * width + target.1] = field;
+            distance[target.0 * width + target.1] = layout.distances_to(target);
         }
         Self {
             width,
@@ -109,13 +94,6 @@ fn step(cell: Cell, (dr, dc): (isize, isize)) -> Option<Cell> {
         cell.0.checked_add_signed(dr)?,
         cell.1.checked_add_signed(dc)?,
     ))
-}
-
-fn neighbours(layout: &MazeLayout, cell: Cell) -> impl Iterator<Item = Cell> + '_ {
-    MOVES
-        .iter()
-        .filter_map(move |&m| step(cell, m))
-        .filter(|&c| !layout.is_wall(c))
 }
 
 #[cfg(test)]

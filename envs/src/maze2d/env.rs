@@ -5,7 +5,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use rapier3d::prelude::*;
 
-use super::layout::{cell_anchor, MazeLayout};
+use super::layout::{cell_anchor, Cell, MazeLayout};
 use crate::env::{validate_action, BoxSpace, Env, EnvError, Step};
 
 /// Radius of the point mass (MuJoCo `particle` geom).
@@ -65,6 +65,8 @@ pub struct Maze2dEnv {
     rng: ChaCha8Rng,
     elapsed: usize,
     needs_reset: bool,
+    /// The stitching tasks' start cells (empty: D4RL's start in any free cell).
+    task_starts: Vec<Cell>,
 }
 
 impl Maze2dEnv {
@@ -119,9 +121,24 @@ impl Maze2dEnv {
             rng: ChaCha8Rng::seed_from_u64(0),
             elapsed: 0,
             needs_reset: true,
+            task_starts: Vec::new(),
         };
         env.set_state([start[0], start[1], 0.0, 0.0]);
         env
+    }
+
+    /// The maze's stitching tasks: every episode starts in one of
+    /// [`MazeLayout::stitch_task_starts`] (task `seed mod tasks` for `reset(Some(seed))`, so
+    /// consecutive seeds take the tasks in turn) and drives to the same goal, rewarded as the
+    /// maze rewards it.
+    pub fn with_stitch_tasks(mut self) -> Self {
+        self.task_starts = self.layout.stitch_task_starts();
+        self
+    }
+
+    /// The start cells episodes begin in (empty: any free cell, as D4RL).
+    pub fn task_starts(&self) -> &[Cell] {
+        &self.task_starts
     }
 
     pub fn layout(&self) -> &MazeLayout {
@@ -185,9 +202,18 @@ impl Maze2dEnv {
 
     /// D4RL's reset distribution: a uniformly chosen free cell's integer qpos (goal cell
     /// included) plus U(−0.1, 0.1) on each coordinate, velocity ~ N(0, 0.1²).
-    fn sample_initial_state(&mut self) -> [f32; 4] {
-        let cells = self.layout.free_cells();
-        let cell = cells[self.rng.random_range(0..cells.len())];
+    /// D4RL's reset: a start cell's anchor with U(−0.1, 0.1) per axis and N(0, 0.1) velocity;
+    /// the cell is any free one, or with stitching tasks task `task` (drawn when None).
+    fn sample_initial_state(&mut self, task: Option<u64>) -> [f32; 4] {
+        let cell = if self.task_starts.is_empty() {
+            let cells = self.layout.free_cells();
+            cells[self.rng.random_range(0..cells.len())]
+        } else {
+            let n = self.task_starts.len();
+            let index =
+                task.map_or_else(|| self.rng.random_range(0..n), |t| (t % n as u64) as usize);
+            self.task_starts[index]
+        };
         let centre = cell_anchor(cell);
         let noise = Normal::new(0.0f32, 0.1).expect("valid normal");
         [
@@ -220,7 +246,7 @@ impl Env for Maze2dEnv {
         if let Some(seed) = seed {
             self.rng = ChaCha8Rng::seed_from_u64(seed);
         }
-        let state = self.sample_initial_state();
+        let state = self.sample_initial_state(seed);
         self.set_state(state);
         self.elapsed = 0;
         self.needs_reset = false;

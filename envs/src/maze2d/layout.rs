@@ -32,8 +32,21 @@ const MEDIUM: &str =
     "########\n#OO##OO#\n#OO#OOO#\n##OOO###\n#OO#OOO#\n#O#OO#O#\n#OOO#OG#\n########";
 const LARGE: &str = "############\n#OOOO#OOOOO#\n#O##O#O#O#O#\n#OOOOOO#OOO#\n#O####O###O#\n#OO#O#OOOOO#\n##O#O#O#O###\n#OO#OOO#OGO#\n############";
 
+/// The most start cells a maze's stitching tasks have (OGBench's five tasks per maze).
+pub const STITCH_TASKS: usize = 5;
+/// The farthest a stitch dataset's episode goal lies from its start, in cell moves (OGBench's
+/// stitch datasets: 4).
+pub const STITCH_PIECE_MAX_DISTANCE: u32 = 4;
+/// The nearest a stitching task's start lies to the goal: two moves more than a piece spans,
+/// so a piece that overshoots its goal by a cell still joins no task to the goal.
+pub const STITCH_TASK_MIN_DISTANCE: u32 = STITCH_PIECE_MAX_DISTANCE + 2;
+
 /// Names of all layouts, in size order.
 pub const LAYOUT_NAMES: [&str; 4] = ["open", "umaze", "medium", "large"];
+
+/// The layouts with stitching tasks and stitch datasets (the open room has no cell far enough
+/// from its goal).
+pub const STITCH_LAYOUT_NAMES: [&str; 3] = ["umaze", "medium", "large"];
 
 /// An axis-aligned wall box in the maze plane: centre and half extents.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -165,6 +178,52 @@ impl MazeLayout {
             }
         }
         best
+    }
+
+    /// Breadth-first distances in cell moves (up, down, left, right) from every cell to
+    /// `target`, row-major (`u32::MAX` for walls and cells it cannot reach).
+    pub fn distances_to(&self, target: Cell) -> Vec<u32> {
+        let (height, width) = (self.height(), self.width());
+        let mut field = vec![u32::MAX; width * height];
+        if self.is_wall(target) {
+            return field;
+        }
+        let mut queue = std::collections::VecDeque::from([target]);
+        field[target.0 * width + target.1] = 0;
+        while let Some((r, c)) = queue.pop_front() {
+            let d = field[r * width + c];
+            let around = [
+                r.checked_sub(1).map(|r| (r, c)),
+                Some((r + 1, c)),
+                c.checked_sub(1).map(|c| (r, c)),
+                Some((r, c + 1)),
+            ];
+            for next in around.into_iter().flatten() {
+                if !self.is_wall(next) && field[next.0 * width + next.1] == u32::MAX {
+                    field[next.0 * width + next.1] = d + 1;
+                    queue.push_back(next);
+                }
+            }
+        }
+        field
+    }
+
+    /// The stitching tasks' start cells: up to [`STITCH_TASKS`] free cells farthest from the
+    /// goal by breadth-first distance (ties in row-major order), each at least
+    /// [`STITCH_TASK_MIN_DISTANCE`] moves away, so no piece of a stitch dataset (at most
+    /// [`STITCH_PIECE_MAX_DISTANCE`] moves) joins one to the goal. Empty for the open room,
+    /// whose cells are all within four moves of its goal.
+    pub fn stitch_task_starts(&self) -> Vec<Cell> {
+        let distance = self.distances_to(self.goal);
+        let mut far: Vec<(u32, Cell)> = self
+            .free_cells()
+            .into_iter()
+            .map(|cell| (distance[cell.0 * self.width() + cell.1], cell))
+            .filter(|&(d, _)| d != u32::MAX && d >= STITCH_TASK_MIN_DISTANCE)
+            .collect();
+        // Farthest first; the sort is stable, so ties keep row-major order.
+        far.sort_by_key(|&(d, _)| std::cmp::Reverse(d));
+        far.into_iter().take(STITCH_TASKS).map(|(_, c)| c).collect()
     }
 
     /// The layout drawn with `#`, `O` and `G`, as D4RL writes it.

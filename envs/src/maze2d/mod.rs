@@ -9,5 +9,6 @@ pub use env::{
 };
 pub use layout::{
     anchor_cell, cell_anchor, cell_center, Cell, MazeLayout, WallBox, D4RL_ANCHOR_OFFSET,
-    LAYOUT_NAMES,
+    LAYOUT_NAMES, STITCH_LAYOUT_NAMES, STITCH_PIECE_MAX_DISTANCE, STITCH_TASKS,
+    STITCH_TASK_MIN_DISTANCE,
 };
