@@ -22,7 +22,7 @@ pub struct Options {
     pub shard: Option<String>,
     /// Train only the cells of these columns (labels as `list` prints them, comma-separated,
     /// e.g. `--columns QT,IQL`): more seeds where a table's ordering is still open. Runs other
-    /// tables or presets already have are copied for every column all the same.
+    /// tables already have are still copied for every column.
     #[arg(long, value_name = "LABEL,…", value_delimiter = ',', global = true)]
     pub columns: Vec<String>,
     /// Runs side by side, each on cores/J threads [default: the core count, one thread each,
