@@ -4,6 +4,6 @@
 set -euo pipefail
 preset=${1:-quick}
 cargo build --release --bins
-for table in main stitching sparse-reward protocol components eta horizon rtg; do
+for table in main stitching sparse-reward protocol stitch-data components eta horizon rtg; do
   "${CARGO_TARGET_DIR:-target}/release/ablate" "$table" --preset "$preset"
 done

@@ -573,3 +573,38 @@ fn a_resumed_run_evaluates_each_scheduled_step_once() {
     );
     assert_eq!(a["summary"]["last"], b["summary"]["last"]);
 }
+
+/// `--eval-env` judges D4RL-style data on the same maze's stitching tasks, with that
+/// environment's reference scores; another maze or reward is refused before anything trains.
+#[test]
+fn a_run_is_judged_on_the_stitching_tasks_of_its_maze() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("umaze");
+    collect_dense_umaze(&data);
+    let out = tmp.path().join("tasks");
+    let flags = [
+        "--eval-every",
+        "4",
+        "--eval-env",
+        "maze2d-umaze-stitch-dense-v0",
+    ];
+    let run = short_run("iql", &data, &out, "4", &flags).output().unwrap();
+    assert!(run.status.success(), "{}", stderr(&run));
+    let result = result_of(&out);
+    assert_eq!(result["eval_env"], "maze2d-umaze-stitch-dense-v0");
+    assert_eq!(result["summary"]["env_id"], "maze2d-umaze-stitch-dense-v0");
+    for other in [
+        "maze2d-large-stitch-dense-v0",
+        "maze2d-umaze-stitch-v0",
+        "hopper-like-v0",
+    ] {
+        let refused = tmp.path().join(other);
+        let flags = ["--eval-env", other];
+        let run = short_run("iql", &data, &refused, "4", &flags)
+            .output()
+            .unwrap();
+        assert!(!run.status.success(), "{other}");
+        assert!(stderr(&run).contains("--eval-env"), "{}", stderr(&run));
+        assert!(!refused.join("log.jsonl").exists());
+    }
+}

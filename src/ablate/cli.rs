@@ -44,6 +44,10 @@ pub enum Action {
     /// (QT, DT, IQL), every run also evaluated on the official code's schedule (51 or 101
     /// evaluations of 10 episodes), each cell reporting last, best and the paper-style best.
     Protocol,
+    /// Stitching that only stitching solves: each of umaze, medium and large with its D4RL-style
+    /// data and with its stitch data (short pieces), every run judged on the maze's stitching
+    /// tasks (CQL, DT, QDT, QT, IQL, TD3+BC).
+    StitchData,
     /// Table 3: BC or the conditional transformer policy with and without each Q component.
     Components,
     /// Table 10: η 0.01 … 3 on walker2d-like medium-replay, dense and delayed.
@@ -87,6 +91,7 @@ impl Action {
             Action::Stitching => "stitching",
             Action::SparseReward => "sparse-reward",
             Action::Protocol => "protocol",
+            Action::StitchData => "stitch-data",
             Action::Components => "components",
             Action::Eta => "eta",
             Action::Horizon => "horizon",

@@ -86,11 +86,12 @@ impl Table {
 }
 
 /// Every table's name, in `ablate list` order.
-pub const TABLE_NAMES: [&str; 8] = [
+pub const TABLE_NAMES: [&str; 9] = [
     "main",
     "stitching",
     "sparse-reward",
     "protocol",
+    "stitch-data",
     "components",
     "eta",
     "horizon",
@@ -104,6 +105,7 @@ pub fn table(name: &str) -> Result<Table, String> {
         "stitching" => Ok(stitching()),
         "sparse-reward" => Ok(sparse_reward()),
         "protocol" => Ok(protocol()),
+        "stitch-data" => Ok(stitch_data()),
         "components" => Ok(components()),
         "eta" => Ok(eta()),
         "horizon" => Ok(horizon()),
@@ -583,6 +585,55 @@ fn protocol() -> Table {
     }
 }
 
+/// Table 4's question asked with data that need stitching: each maze's D4RL-style data (long
+/// planner runs, some of which pass through the goal) against its stitch data (200-step pieces
+/// of at most four cell moves), every run judged on the maze's stitching tasks (starts six or
+/// more moves from the goal), so the two rows of a maze differ only in the data's structure.
+/// Sparse reward; no paper numbers (the paper has no such data).
+fn stitch_data() -> Table {
+    let mut columns: Vec<(&str, Method)> = BASELINE_COLUMNS.iter().map(|c| (c.0, c.1)).collect();
+    columns.extend(ONE_STEP_COLUMNS.iter().map(|c| (c.0, c.1)));
+    let mut rows = Vec::new();
+    let mut cells = Vec::new();
+    for maze in qtbench_envs::maze2d::STITCH_LAYOUT_NAMES {
+        let version = qtbench_envs::maze2d::MazeLayout::by_name(maze)
+            .expect("a built-in layout")
+            .version;
+        let tasks = format!("maze2d-{maze}-stitch-v0");
+        let d4rl = format!("maze2d-{maze}-v{version}");
+        for (row, dataset, args) in [
+            (
+                format!("{maze} D4RL-style"),
+                d4rl,
+                plain(&["--eval-env", &tasks]),
+            ),
+            (format!("{maze} stitch"), tasks.clone(), Vec::new()),
+        ] {
+            for (column, method) in &columns {
+                cells.push(Cell {
+                    row: row.clone(),
+                    column: column.to_string(),
+                    dataset: dataset.clone(),
+                    method: *method,
+                    args: args.clone(),
+                    paper: None,
+                });
+            }
+            rows.push(row);
+        }
+    }
+    Table {
+        name: "stitch-data",
+        title: "Stitching that only stitching solves: D4RL-style against stitch data (maze2d, sparse, stitching tasks)",
+        rows,
+        columns: columns.iter().map(|c| c.0.to_string()).collect(),
+        cells,
+        beyond_paper: Vec::new(),
+        parts: Vec::new(),
+        arms: ArmAxis::Columns,
+    }
+}
+
 /// Table 3: QT's components on walker2d-like medium-replay. Every row is `train --method qt`
 /// with parts switched off, so the rows differ only in the components (BC's policy is the
 /// same transformer without return tokens, trained with QT's optimiser, not `--method bc`'s
@@ -895,5 +946,19 @@ mod tests {
             10
         );
         assert_eq!(protocol.parts.len(), 2);
+    }
+
+    #[test]
+    fn the_stitch_data_table_judges_both_kinds_of_data_on_the_stitching_tasks() {
+        let t = table("stitch-data").unwrap();
+        assert_eq!(t.rows.len(), 6);
+        assert_eq!(t.columns, ["CQL", "DT", "QDT", "QT", "IQL", "TD3+BC"]);
+        let d4rl = t.cell("large D4RL-style", "QT").unwrap();
+        assert_eq!(d4rl.dataset, "maze2d-large-v1");
+        assert_eq!(d4rl.args, plain(&["--eval-env", "maze2d-large-stitch-v0"]));
+        let stitch = t.cell("large stitch", "QT").unwrap();
+        assert_eq!(stitch.dataset, "maze2d-large-stitch-v0");
+        assert!(stitch.args.is_empty());
+        assert!(t.cells.iter().all(|c| c.paper.is_none()));
     }
 }

@@ -152,6 +152,11 @@ pub struct Args {
     pub(crate) eval_every: Option<usize>,
     #[arg(long, default_value_t = 10)]
     pub(crate) eval_episodes: usize,
+    /// Evaluate in this environment instead of the dataset's own (a maze2d id of the same maze,
+    /// e.g. `maze2d-umaze-stitch-v0`: D4RL-style data judged on the stitching tasks); scores are
+    /// normalised by its reference scores, computed here. Recorded in result.json.
+    #[arg(long, value_name = "ENV_ID")]
+    pub(crate) eval_env: Option<String>,
     /// Also evaluate on the official QT code's schedule: this many short evaluations spread
     /// evenly over the run (⌈i · steps / N⌉ for i = 1..N; the official runs make 51 on maze2d
     /// and 101 on the bodies), each on new start states, logged as `paper_eval` and kept in

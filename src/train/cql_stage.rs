@@ -54,6 +54,10 @@ pub(crate) fn cql_stage(
     if let Some(paper) = paper {
         key["paper_schedule"] = serde_json::json!(paper);
     }
+    // Likewise a stage evaluated in another environment (`--eval-env`).
+    if let Some(env_id) = &args.eval_env {
+        key["eval_env"] = serde_json::json!(env_id);
+    }
     // Results are reproducible per device: a stage trained elsewhere is another stage (cpu
     // stays out of the key, which keeps the keys of stages trained before `--device`).
     if args.device != DeviceChoice::Cpu {

@@ -48,10 +48,14 @@ pub(crate) fn print_result(
 
 /// What `result.json` records of where and how a run computed.
 fn run_extra(args: &Args) -> serde_json::Value {
-    serde_json::json!({
+    let mut extra = serde_json::json!({
         "device": args.device.to_string(),
         "matmul_precision": args.precision,
-    })
+    });
+    if let Some(env_id) = &args.eval_env {
+        extra["eval_env"] = serde_json::json!(env_id);
+    }
+    extra
 }
 
 /// What every method's run reads: the arguments, the data, where it writes, where it computes.
@@ -70,8 +74,11 @@ pub fn run(args: Args) -> Result<()> {
         .supported_on(args.device)
         .map_err(|e| anyhow::anyhow!(e))?;
     set_matmul_precision(args.precision).map_err(|e| anyhow::anyhow!(e))?;
-    let dataset = qtbench_datasets::load(&args.dataset)
+    let mut dataset = qtbench_datasets::load(&args.dataset)
         .with_context(|| format!("loading dataset {}", args.dataset.display()))?;
+    if let Some(env_id) = &args.eval_env {
+        evaluate_elsewhere(&mut dataset.manifest, env_id)?;
+    }
     let out = args
         .out
         .clone()
@@ -96,6 +103,37 @@ pub fn run(args: Args) -> Result<()> {
         }
         Method::Qt | Method::Dt | Method::Bc | Method::Qdt => train_transformer(&run),
     }
+}
+
+/// Points `manifest`'s evaluation at `env_id` (its reference scores with it), refused unless
+/// it is a maze2d environment of the same maze the data were collected in.
+fn evaluate_elsewhere(manifest: &mut Manifest, env_id: &str) -> Result<()> {
+    let (Ok(there), Ok(here)) = (
+        qtbench_envs::make_maze2d(env_id.trim_end_matches(qtbench_datasets::DELAYED_SUFFIX)),
+        qtbench_envs::make_maze2d(
+            manifest
+                .env_id
+                .trim_end_matches(qtbench_datasets::DELAYED_SUFFIX),
+        ),
+    ) else {
+        bail!(
+            "--eval-env {env_id}: both it and the dataset's {} must be maze2d environments",
+            manifest.env_id
+        );
+    };
+    if there.layout().name != here.layout().name
+        || there.reward_kind() != here.reward_kind()
+        || env_id.ends_with(qtbench_datasets::DELAYED_SUFFIX)
+            != manifest.env_id.ends_with(qtbench_datasets::DELAYED_SUFFIX)
+    {
+        bail!(
+            "--eval-env {env_id}: not the maze and reward of the dataset's {}",
+            manifest.env_id
+        );
+    }
+    manifest.reference_scores = qtbench_datasets::reference_scores(env_id)?;
+    manifest.env_id = env_id.to_string();
+    Ok(())
 }
 
 /// Flags that belong to another method, and schedules that cannot run.
