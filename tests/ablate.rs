@@ -262,6 +262,20 @@ fn a_listing_whose_reader_is_gone_ends_quietly() {
     assert!(!stderr(&done).contains("panicked"), "{}", stderr(&done));
 }
 
+/// Every table's records and reports are committed: `.gitignore` keeps each table's results
+/// directory out of its `/results/*` rule.
+#[test]
+fn every_tables_results_are_tracked() {
+    let ignore =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/.gitignore")).unwrap();
+    for name in qtbench::ablate::tables::TABLE_NAMES {
+        assert!(
+            ignore.lines().any(|l| l == format!("!/results/{name}/")),
+            ".gitignore ignores results/{name}/"
+        );
+    }
+}
+
 #[test]
 fn reproduce_sh_runs_every_table() {
     let script =
