@@ -21,14 +21,20 @@ pub(crate) fn steps_per_second(
     network: &str,
     records: &[RunRecord],
 ) -> Option<f64> {
-    let measured: Vec<f64> = records
-        .iter()
-        .filter(|r| r.method == method && r.preset.network == network)
-        .map(|r| (r, r.wall_seconds - r.paper_evaluation_seconds()))
-        .filter(|(_, seconds)| *seconds > 0.0)
-        .map(|(r, seconds)| r.preset.schedule(method).steps as f64 / seconds)
-        .collect();
-    (!measured.is_empty()).then(|| measured.iter().sum::<f64>() / measured.len() as f64)
+    mean_of(
+        records
+            .iter()
+            .filter(|r| r.method == method && r.preset.network == network)
+            .map(|r| (r, r.wall_seconds - r.paper_evaluation_seconds()))
+            .filter(|(_, seconds)| *seconds > 0.0)
+            .map(|(r, seconds)| r.preset.schedule(method).steps as f64 / seconds),
+    )
+}
+
+/// The mean of `values`, None when there are none.
+fn mean_of(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (sum, count) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    (count > 0).then(|| sum / count as f64)
 }
 
 /// Seconds of one official-schedule evaluation episode of `method` on `dataset` (episodes
@@ -42,13 +48,13 @@ pub(crate) fn paper_episode_seconds(
 ) -> Option<f64> {
     let family = qtbench_envs::EnvFamily::is_maze;
     let rate = |same: &dyn Fn(&RunRecord) -> bool| {
-        let measured: Vec<f64> = records
-            .iter()
-            .filter(|r| r.method == method && r.preset.network == network && same(r))
-            .filter(|r| r.paper_evaluation_episodes() > 0)
-            .map(|r| r.paper_evaluation_seconds() / r.paper_evaluation_episodes() as f64)
-            .collect();
-        (!measured.is_empty()).then(|| measured.iter().sum::<f64>() / measured.len() as f64)
+        mean_of(
+            records
+                .iter()
+                .filter(|r| r.method == method && r.preset.network == network && same(r))
+                .filter(|r| r.paper_evaluation_episodes() > 0)
+                .map(|r| r.paper_evaluation_seconds() / r.paper_evaluation_episodes() as f64),
+        )
     };
     rate(&|r| r.dataset == dataset).or_else(|| rate(&|r| family(&r.dataset) == family(dataset)))
 }
