@@ -24,7 +24,7 @@ use qtbench_datasets::{
 /// Any id with `-delayed` appended holds the same data with each episode's return moved onto
 /// its last step. The same id, seed and arguments always give a byte-identical `data.npz`.
 #[derive(Debug, Parser)]
-#[command(version, about, long_about)]
+#[command(version, long_version = crate::provenance::LONG_VERSION, about, long_about)]
 pub struct Args {
     /// Dataset id, e.g. maze2d-umaze-v1 or hopper-like-medium-replay-v0-delayed (see --list).
     #[arg(required_unless_present = "list")]

@@ -19,7 +19,9 @@ fn ablate(results: &Path, data: &Path) -> Command {
     cmd.args(["stitching", "--preset", "smoke", "--results"])
         .arg(results)
         .arg("--data")
-        .arg(data);
+        .arg(data)
+        // A test binary built from a tree being edited is uncommitted code; its records say so.
+        .env("QTBENCH_ALLOW_DIRTY", "1");
     cmd
 }
 
@@ -77,7 +79,17 @@ fn the_smoke_stitching_table_fills_every_cell_and_draws_its_picture() {
     assert_eq!(record["method"], "qt");
     assert_eq!(record["dataset_sha256"].as_str().unwrap().len(), 64);
     assert!(record["train_result"]["summary"]["evaluations"].is_array());
-    assert!(record["git_revision"].is_string());
+    // … and the code that made it: this build's revision and training code, also as `train`
+    // recorded them.
+    assert_eq!(
+        record["git_revision"],
+        qtbench::provenance::revision_label()
+    );
+    assert_eq!(record["training_code"], qtbench::provenance::TRAINING_CODE);
+    assert_eq!(
+        record["train_result"]["code"]["training_code_sha256"],
+        qtbench::provenance::TRAINING_CODE
+    );
 
     // Running again finds everything finished and only rewrites the report (and, asked, the
     // table's recording).
@@ -525,4 +537,141 @@ impl SpawnPiped for Command {
             .spawn()
             .unwrap()
     }
+}
+
+/// `scripts/slurm-ablate.sh` hands ablate its task's shard, the task's CPUs as `--jobs` (unless
+/// the options give one) and every option after the preset.
+#[test]
+fn the_generic_slurm_script_passes_its_options_to_ablate() {
+    let tmp = tempfile::tempdir().unwrap();
+    let stub = tmp.path().join("ablate");
+    std::fs::write(&stub, "#!/bin/sh\nprintf '%s\\n' \"$@\" > \"$ARGS_OUT\"\n").unwrap();
+    std::fs::set_permissions(&stub, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let run = |extra: &[&str]| {
+        let out = tmp.path().join("args");
+        let status = Command::new("bash")
+            .arg(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/scripts/slurm-ablate.sh"
+            ))
+            .args(["stitching", "smoke"])
+            .args(extra)
+            .env("QTBENCH_ABLATE", &stub)
+            .env("ARGS_OUT", &out)
+            .env("SLURM_ARRAY_TASK_COUNT", "4")
+            .env("SLURM_ARRAY_TASK_ID", "13")
+            .env("SLURM_ARRAY_TASK_MIN", "11")
+            .env("SLURM_CPUS_PER_TASK", "2")
+            .status()
+            .unwrap();
+        assert!(status.success());
+        std::fs::read_to_string(out)
+            .unwrap()
+            .lines()
+            .map(str::to_string)
+            .collect::<Vec<_>>()
+    };
+    let options = ["--set", "steps=30", "--results", "/r", "--data", "/d"];
+    let mut expected = vec![
+        "stitching",
+        "--preset",
+        "smoke",
+        "--shard",
+        "3/4",
+        "--jobs",
+        "2",
+    ];
+    expected.extend(options);
+    assert_eq!(run(&options), expected);
+    // A `--jobs` of the user's own replaces the task's CPUs.
+    let args = run(&["--jobs", "1"]);
+    assert_eq!(
+        args.iter().filter(|a| *a == "--jobs").count(),
+        1,
+        "{args:?}"
+    );
+    assert_eq!(args[args.len() - 1], "1");
+}
+
+/// `ablate slurm` prints an array script of the size and time asked for (or, with neither
+/// and no finished run to time, says to give them), which bash reads, and whose tasks,
+/// run one after another as the scheduler would run them, fill the table.
+#[test]
+fn ablate_slurm_prints_an_array_script_whose_tasks_fill_the_table() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (results, data) = (tmp.path().join("results"), tmp.path().join("data"));
+    let slurm = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_ablate"))
+            .args([
+                "slurm",
+                "stitching",
+                "--preset",
+                "smoke",
+                "--cpus-per-task",
+                "1",
+            ])
+            .args(extra)
+            .arg("--results")
+            .arg(&results)
+            .arg("--data")
+            .arg(&data)
+            .env("QTBENCH_ALLOW_DIRTY", "1")
+            .output()
+            .unwrap()
+    };
+    let unsized_ = slurm(&[]);
+    assert!(!unsized_.status.success());
+    assert!(
+        stderr(&unsized_).contains("--shards and --time"),
+        "{}",
+        stderr(&unsized_)
+    );
+    let out = slurm(&["--shards", "3", "--time", "10", "--set", "steps=30"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let script = String::from_utf8(out.stdout).unwrap();
+    for line in [
+        "#SBATCH --array=1-3",
+        "#SBATCH --time=0-00:10:00",
+        "#SBATCH --cpus-per-task=1",
+        "#SBATCH --requeue",
+        "count=${SLURM_ARRAY_TASK_COUNT:-3}",
+        "--shard \"$index/$count\" --jobs 1",
+        "--set 'steps=30'",
+        &format!("--results '{}'", results.display()),
+        &format!("--data '{}'", data.display()),
+        "scontrol requeue",
+    ] {
+        assert!(script.contains(line), "no `{line}` in\n{script}");
+    }
+    let path = tmp.path().join("array.sbatch");
+    std::fs::write(&path, &script).unwrap();
+    assert!(Command::new("bash")
+        .arg("-n")
+        .arg(&path)
+        .status()
+        .unwrap()
+        .success());
+    for task in 1..=3 {
+        let out = Command::new("bash")
+            .arg(&path)
+            .env("SLURM_ARRAY_TASK_ID", task.to_string())
+            .env("SLURM_ARRAY_TASK_MIN", "1")
+            .env("SLURM_JOB_ID", "1")
+            .env("QTBENCH_ALLOW_DIRTY", "1")
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "task {task}: {}", stderr(&out));
+        assert!(
+            stderr(&out).contains("16 in this shard"),
+            "{}",
+            stderr(&out)
+        );
+    }
+    assert_eq!(records(&results.join("stitching/smoke+steps=30")).len(), 48);
+    // Once runs have finished, the cost model sizes the array itself.
+    let sized = slurm(&["--set", "steps=30"]);
+    assert!(sized.status.success(), "{}", stderr(&sized));
+    assert!(String::from_utf8(sized.stdout)
+        .unwrap()
+        .contains("#SBATCH --array=1-1"));
 }

@@ -7,7 +7,7 @@ use anyhow::{anyhow, Result};
 use clap::{Parser, Subcommand};
 
 use crate::ablate::options::Options;
-use crate::ablate::{self as plan, listing, recording, runner, TABLE_NAMES};
+use crate::ablate::{self as plan, listing, recording, runner, slurm, stamp, TABLE_NAMES};
 
 /// Run one of the paper's ablation tables (or `list` them, or `report` one, or plot the
 /// learning `curves` of a directory of `train` runs).
@@ -21,7 +21,7 @@ use crate::ablate::{self as plan, listing, recording, runner, TABLE_NAMES};
 /// (<preset>+<field>=<value>); records a preset or cell no longer matches move to superseded/
 /// and run again.
 #[derive(Debug, Parser)]
-#[command(version, about, long_about)]
+#[command(version, long_version = crate::provenance::LONG_VERSION, about, long_about)]
 pub struct Args {
     #[command(subcommand)]
     pub command: Action,
@@ -66,6 +66,18 @@ pub enum Action {
         /// The table.
         table: String,
     },
+    /// Print the sbatch job-array script of a table: one shard per task, the array size and
+    /// each task's time from `list`'s cost model (or as given), a task near its time limit
+    /// requeued to resume where it stopped. The script runs this ablate binary with these
+    /// options (preset, --set, --results, --data, …).
+    Slurm(slurm::SlurmArgs),
+    /// Add the training-code digest to a table's records written before records carried one,
+    /// computed from git history at each record's revision (run it in the repository that
+    /// made them), then rewrite its report. Records of uncommitted code stay as they are.
+    Stamp {
+        /// The table.
+        table: String,
+    },
     /// Plot learning curves: DIR/curves.md and DIR/curves-<dataset>.svg from every `train` run
     /// under DIR (a directory with a result.json), the seeds of a variant
     /// (`<dataset>-<variant>-s<seed>`) grouped: mean ± standard error against step.
@@ -98,6 +110,8 @@ impl Action {
             Action::Rtg => "rtg",
             Action::List { .. }
             | Action::Report { .. }
+            | Action::Stamp { .. }
+            | Action::Slurm(_)
             | Action::Curves { .. }
             | Action::Unknown(_) => return None,
         };
@@ -120,9 +134,25 @@ pub fn run(args: &Args) -> Result<()> {
         Action::Unknown(words) => {
             let name = words.first().map_or("", String::as_str);
             Err(anyhow!(
-                "{}; or `list`, `report TABLE` or `curves DIR` (see --help)",
+                "{}; or `list`, `report TABLE`, `slurm TABLE`, `stamp TABLE` or `curves DIR` (see --help)",
                 plan::table(name).expect_err("not a table's subcommand")
             ))
+        }
+        Action::Slurm(slurm_args) => {
+            let table = table_named(&slurm_args.table)?;
+            runner::refuse_unpinned(&crate::provenance::uncommitted(), options.allow_dirty)?;
+            print!("{}", slurm::script(slurm_args, options, &table, &preset)?);
+            Ok(())
+        }
+        Action::Stamp { table } => {
+            let table = table_named(table)?;
+            let done = stamp::stamp(Path::new("."), &options.results, &table, &preset)?;
+            eprintln!(
+                "{}: {} records stamped, {} already carried a digest, {} of uncommitted code left \
+                 as they are",
+                table.name, done.stamped, done.already, done.uncommitted
+            );
+            runner::write_report(&options.results, &table, &preset)
         }
         Action::Report { table } => {
             let table = table_named(table)?;

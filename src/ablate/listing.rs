@@ -130,6 +130,32 @@ pub(crate) fn run_seconds(
     }
 }
 
+/// The runs of `table` at `preset` still to train (neither finished nor copyable from another
+/// table's identical run), each with its estimated seconds on one job (None: unknown).
+pub(crate) fn runs_left(
+    results: &Path,
+    table: &Table,
+    preset: &Preset,
+) -> Result<Vec<(plan::Run, Option<f64>)>> {
+    let elsewhere = all_records(results);
+    let records = current_records(&plan::table_dir(results, table, preset), table, preset)?;
+    let shared = runner::shared_records(results, table, preset)?;
+    Ok(plan::plan(table, preset)
+        .into_iter()
+        .filter(|run| {
+            let cell = &table.cells[run.cell];
+            let finished = records
+                .iter()
+                .any(|r| r.row == cell.row && r.column == cell.column && r.seed == run.seed);
+            !finished && !shared.contains_key(&plan::run_key(cell, run.seed, preset))
+        })
+        .map(|run| {
+            let seconds = run_seconds(table, &table.cells[run.cell], preset, &records, &elsewhere);
+            (run, seconds)
+        })
+        .collect())
+}
+
 pub(crate) fn list(results: &Path, only: Option<&str>, preset: &Preset) -> Result<()> {
     match write_list(&mut std::io::stdout().lock(), results, only, preset) {
         // `ablate list | head` closes the pipe early: nothing is wrong.

@@ -15,6 +15,8 @@ pub mod report;
 pub mod report_aggregate;
 pub mod report_protocol;
 mod runner;
+pub mod slurm;
+pub mod stamp;
 pub mod tables;
 
 pub use plan::*;

@@ -25,6 +25,10 @@ pub struct Options {
     /// tables already have are still copied for every column.
     #[arg(long, value_name = "LABEL,…", value_delimiter = ',', global = true)]
     pub columns: Vec<String>,
+    /// Train only the cells of these rows (labels as `list` prints them, comma-separated,
+    /// e.g. `--rows large_stitch`); with `--columns`, the cells in both.
+    #[arg(long, value_name = "LABEL,…", value_delimiter = ',', global = true)]
+    pub rows: Vec<String>,
     /// Runs side by side, each on cores/J threads [default: the core count, one thread each,
     /// which measured faster than one run on every core: docs/ablations.md#records-resume-and-shards].
     #[arg(long, global = true)]
@@ -37,6 +41,21 @@ pub struct Options {
     /// them and finish (by default this process waits, and trains any the other did not finish).
     #[arg(long, global = true)]
     pub no_wait: bool,
+    /// Train even though this build of qtbench was compiled from a tree with uncommitted
+    /// changes to its sources: its records then say "-dirty" and the reports mark their cells
+    /// (without it, `ablate` refuses, since no one could rebuild that code).
+    #[arg(
+        long,
+        global = true,
+        env = "QTBENCH_ALLOW_DIRTY",
+        value_parser = clap::builder::BoolishValueParser::new()
+    )]
+    pub allow_dirty: bool,
+    /// In every cell whose seeds ran uncommitted code or different versions of the training
+    /// code (marked ‡ or § in the report), move the seeds this build's training code did not
+    /// train to superseded/ and train them again, so the cell names one version.
+    #[arg(long, global = true)]
+    pub retrain_unpinned: bool,
     /// Write one rerun recording of the table: every run's training curves and evaluations
     /// on a `step` timeline, and its last evaluation's paths (maze2d: over the maze; bodies:
     /// torso height and pitch on an `env_step` timeline), under

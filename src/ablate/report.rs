@@ -26,6 +26,11 @@ pub struct RunRecord {
     pub seed: u64,
     pub preset: Preset,
     pub git_revision: String,
+    /// sha256 of the training code that made the run (`qtbench::provenance`): two revisions
+    /// with the same digest trained with the same code. Absent in records written before
+    /// records carried it, until `ablate stamp` derives it from git history.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub training_code: Option<String>,
     /// Normalised score of the last evaluation (mean over its episodes).
     pub last: f64,
     /// The best evaluation's, selected on evaluation returns.
@@ -152,6 +157,11 @@ pub struct CellStats {
     /// every seed has one.
     pub paper_best: Option<(f64, f64)>,
     pub wall_seconds: f64,
+    /// Seeds trained from a build with uncommitted changes (revision "…-dirty").
+    pub uncommitted_seeds: usize,
+    /// Versions of the training code among the seeds (`RunRecord::training_code`; a record
+    /// without one counts as its revision's own version): above 1, the seeds ran different code.
+    pub code_versions: usize,
 }
 
 /// The statistics of the records of (row, column), None when it has none.
@@ -170,6 +180,9 @@ pub fn cell_stats(records: &[RunRecord], row: &str, column: &str) -> Option<Cell
     let paper_best: Option<Vec<f64>> = mine.iter().map(|r| r.paper_best()).collect();
     let mut seeds: Vec<u64> = mine.iter().map(|r| r.seed).collect();
     seeds.sort_unstable();
+    let mut versions: Vec<String> = mine.iter().map(|r| code_version(r)).collect();
+    versions.sort_unstable();
+    versions.dedup();
     Some(CellStats {
         seeds,
         last_mean,
@@ -178,7 +191,23 @@ pub fn cell_stats(records: &[RunRecord], row: &str, column: &str) -> Option<Cell
         best_stderr,
         paper_best: paper_best.map(|p| mean_stderr(&p)),
         wall_seconds: mine.iter().map(|r| r.wall_seconds).sum(),
+        uncommitted_seeds: mine.iter().filter(|r| is_uncommitted(r)).count(),
+        code_versions: versions.len(),
     })
+}
+
+/// Whether the record's run was trained by a build with uncommitted changes (or one whose
+/// revision is unknown).
+pub fn is_uncommitted(record: &RunRecord) -> bool {
+    record.git_revision.ends_with("-dirty") || record.git_revision == "unknown"
+}
+
+/// The version of the training code a record names: its digest, or failing one its revision.
+fn code_version(record: &RunRecord) -> String {
+    match &record.training_code {
+        Some(digest) => digest.clone(),
+        None => format!("revision {}", record.git_revision),
+    }
 }
 
 /// The fraction of returns-to-go QDT's relabelling raised in a run, from its record (None:
@@ -188,15 +217,50 @@ pub fn raised_fraction(record: &RunRecord) -> Option<f64> {
     stage.get("raised_fraction")?.as_f64()
 }
 
-/// Whether every QDT record of (row, column) raised no return-to-go: its DT trained on DT's
-/// batches, so the cell is DT's.
-fn relabelled_nothing(records: &[RunRecord], row: &str, column: &str) -> bool {
-    let fractions: Vec<Option<f64>> = records
+/// What a QDT cell is to DT's cell of its row: identical (its relabelling raised no
+/// return-to-go on any seed, so its DT saw DT's batches, and every seed scored exactly as DT's
+/// did), unrelabelled but not identical (the two cells' seeds ran different code or CPUs), or
+/// neither (not a QDT cell, or one whose relabelling raised returns-to-go).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AgainstDt {
+    Identical,
+    Unrelabelled,
+    Other,
+}
+
+/// [`AgainstDt`] of (row, column).
+pub fn against_dt(records: &[RunRecord], row: &str, column: &str) -> AgainstDt {
+    let qdt: Vec<&RunRecord> = records
         .iter()
         .filter(|r| r.row == row && r.column == column && r.method == Method::Qdt)
-        .map(raised_fraction)
         .collect();
-    !fractions.is_empty() && fractions.iter().all(|f| *f == Some(0.0))
+    if qdt.is_empty() || !qdt.iter().all(|r| raised_fraction(r) == Some(0.0)) {
+        return AgainstDt::Other;
+    }
+    let mut dt_columns: Vec<&str> = records
+        .iter()
+        .filter(|r| r.row == row && r.method == Method::Dt)
+        .map(|r| r.column.as_str())
+        .collect();
+    dt_columns.sort_unstable();
+    dt_columns.dedup();
+    let matches = |dt_column: &str| {
+        qdt.iter().all(|q| {
+            records.iter().any(|d| {
+                d.row == row
+                    && d.column == dt_column
+                    && d.seed == q.seed
+                    && d.dataset == q.dataset
+                    && d.last == q.last
+                    && d.best == q.best
+            })
+        })
+    };
+    if dt_columns.into_iter().any(matches) {
+        AgainstDt::Identical
+    } else {
+        AgainstDt::Unrelabelled
+    }
 }
 
 fn fmt_paper(p: Option<f64>) -> String {
@@ -235,7 +299,9 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
             "row's"
         },
         if table.cells.iter().any(|c| c.method == Method::Qdt) {
-            " \"≡ DT\": a QDT cell whose CQL value raised no return-to-go on any seed, so its DT saw DT's batches."
+            " \"≡ DT\": a QDT cell whose CQL value raised no return-to-go on any seed, so its DT saw DT's \
+             batches, and whose every seed scored exactly as DT's; \"(RTG as DT's)\": raised none \
+             either, but its seeds' scores differ from DT's (the two cells ran different code or CPUs)."
         } else {
             ""
         }
@@ -253,6 +319,9 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
             "†: beyond the paper, whose table has no {} column.\n\n",
             table.beyond_paper.join(" or ")
         ));
+    }
+    if let Some(legend) = code_legend(table, records) {
+        out.push_str(&legend);
     }
     let shared: Vec<&str> = records
         .iter()
@@ -340,16 +409,21 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
                             std::cmp::Ordering::Equal => String::new(),
                             std::cmp::Ordering::Greater => format!(" [{} seeds]", s.seeds.len()),
                         };
-                        let same_as_dt = if relabelled_nothing(records, row, column) {
-                            " ≡ DT"
-                        } else {
-                            ""
+                        let same_as_dt = match against_dt(records, row, column) {
+                            AgainstDt::Identical => " ≡ DT",
+                            AgainstDt::Unrelabelled => " (RTG as DT's)",
+                            AgainstDt::Other => "",
                         };
+                        let code = format!(
+                            "{}{}",
+                            if s.uncommitted_seeds > 0 { " ‡" } else { "" },
+                            if s.code_versions > 1 { " §" } else { "" }
+                        );
                         let paper_style = s
                             .paper_best
                             .map_or(String::new(), |(m, se)| format!(" / *{m:.1} ± {se:.1}*"));
                         format!(
-                            "{last} / {:.1} ± {:.1}{paper_style} (paper {}){same_as_dt}{partial}",
+                            "{last} / {:.1} ± {:.1}{paper_style} (paper {}){same_as_dt}{partial}{code}",
                             s.best_mean,
                             s.best_stderr,
                             fmt_paper(paper)
@@ -386,6 +460,34 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
         table.cells.len()
     ));
     out
+}
+
+/// The legend of the cells the code that made them marks (‡ uncommitted, § mixed), None when
+/// every cell's seeds ran one committed version of the training code.
+fn code_legend(table: &Table, records: &[RunRecord]) -> Option<String> {
+    let stats: Vec<CellStats> = table
+        .cells
+        .iter()
+        .filter_map(|c| cell_stats(records, &c.row, &c.column))
+        .collect();
+    let uncommitted = stats.iter().filter(|s| s.uncommitted_seeds > 0).count();
+    let mixed = stats.iter().filter(|s| s.code_versions > 1).count();
+    let mut parts = Vec::new();
+    if uncommitted > 0 {
+        parts.push(format!(
+            "‡ ({uncommitted} of {} cells): a seed was trained from uncommitted code (its record's \
+             revision ends in \"-dirty\"), which no one can rebuild.",
+            stats.len()
+        ));
+    }
+    if mixed > 0 {
+        parts.push(format!(
+            "§ ({mixed} of {} cells): the seeds were trained by different versions of the training \
+             code (the digest of the files `train` compiles; docs/ablations.md#which-code-made-a-run).",
+            stats.len()
+        ));
+    }
+    (!parts.is_empty()).then(|| format!("{}\n\n", parts.join(" ")))
 }
 
 /// The official schedule's evaluation counts among `records` ("51", or "51 and 101"), None
@@ -432,6 +534,8 @@ pub fn csv(table: &Table, preset: &Preset, records: &[RunRecord]) -> String {
         "paper_style_best_stderr",
         "paper",
         "wall_seconds",
+        "uncommitted_seeds",
+        "training_code_versions",
     ];
     out.write_record(header).expect("writing to memory");
     for cell in &table.cells {
@@ -452,6 +556,9 @@ pub fn csv(table: &Table, preset: &Preset, records: &[RunRecord]) -> String {
             ),
             None => Default::default(),
         };
+        let (uncommitted, versions) = stats.as_ref().map_or((String::new(), String::new()), |s| {
+            (s.uncommitted_seeds.to_string(), s.code_versions.to_string())
+        });
         let (paper_style_mean, paper_style_stderr) = stats
             .and_then(|s| s.paper_best)
             .map_or((String::new(), String::new()), |(m, se)| {
@@ -471,6 +578,8 @@ pub fn csv(table: &Table, preset: &Preset, records: &[RunRecord]) -> String {
             &paper_style_stderr,
             &paper,
             &wall,
+            &uncommitted,
+            &versions,
         ])
         .expect("writing to memory");
     }
@@ -631,6 +740,7 @@ pub(crate) fn record_of(
         seed,
         preset: p.clone(),
         git_revision: "test".into(),
+        training_code: None,
         last: 0.0,
         best: 0.0,
         wall_seconds: 1.0,
@@ -646,6 +756,14 @@ mod tests {
     use super::*;
     use crate::ablate::{preset, table};
 
+    /// The Markdown report's line of `row`.
+    fn row_line(md: &str, row: &str) -> String {
+        md.lines()
+            .find(|l| l.starts_with(&format!("| {row} |")))
+            .unwrap_or_else(|| panic!("no row {row} in\n{md}"))
+            .to_string()
+    }
+
     fn record(row: &str, column: &str, seed: u64, last: f64, best: f64) -> RunRecord {
         RunRecord {
             table: "stitching".into(),
@@ -657,6 +775,7 @@ mod tests {
             seed,
             preset: preset("smoke").unwrap(),
             git_revision: "test".into(),
+            training_code: None,
             last,
             best,
             wall_seconds: 60.0,
@@ -842,32 +961,126 @@ mod tests {
             };
             r
         };
+        let dt = |row: &str, seed: u64, last: f64| {
+            let mut r = record(row, "DT", seed, last, 2.0);
+            r.method = "dt".into();
+            r
+        };
         let records = vec![
             qdt("umaze", 0, Some(0.0)),
             qdt("umaze", 1, Some(0.0)),
             qdt("medium", 0, Some(0.0)),
             qdt("medium", 1, Some(0.25)),
-            qdt("large", 0, None),
+            qdt("open", 0, None),
+            // Relabelled nothing, but DT's seed scored otherwise (other code or CPU).
+            qdt("large", 0, Some(0.0)),
+            dt("umaze", 0, 1.0),
+            dt("umaze", 1, 1.0),
+            dt("large", 0, 1.5),
         ];
         assert_eq!(raised_fraction(&records[3]), Some(0.25));
         assert_eq!(raised_fraction(&records[4]), None);
+        assert_eq!(against_dt(&records, "umaze", "QDT"), AgainstDt::Identical);
+        assert_eq!(
+            against_dt(&records, "large", "QDT"),
+            AgainstDt::Unrelabelled
+        );
+        assert_eq!(against_dt(&records, "medium", "QDT"), AgainstDt::Other);
+        assert_eq!(against_dt(&records, "umaze", "DT"), AgainstDt::Other);
+        // One DT seed short of the QDT cell's: not shown identical.
+        assert_eq!(
+            against_dt(&records[..7], "umaze", "QDT"),
+            AgainstDt::Unrelabelled
+        );
         let md = markdown(&t, &preset("quick").unwrap(), &records);
-        let line = |row: &str| {
-            md.lines()
-                .find(|l| l.starts_with(&format!("| {row} |")))
-                .unwrap()
-                .to_string()
-        };
+        let line = |row: &str| row_line(&md, row);
         assert!(line("umaze").contains("(paper 57.3) ≡ DT"), "{md}");
         // One seed raised a quarter: not DT's. A record without the field says nothing.
         assert!(!line("medium").contains("≡ DT"), "{md}");
+        assert!(!line("open").contains("≡ DT"), "{md}");
         assert!(!line("large").contains("≡ DT"), "{md}");
+        assert!(line("large").contains("(RTG as DT's)"), "{md}");
         assert!(
             md.contains("CQL, QDT's CQL stage, IQL and TD3+BC 30000 steps"),
             "{md}"
         );
         assert!(md.contains("QT, DT, BC and QDT's DT 3000 steps"), "{md}");
         assert!(md.contains("3% of its reference budget"), "{md}");
+    }
+
+    #[test]
+    fn cells_of_uncommitted_or_mixed_code_are_marked_and_counted() {
+        let t = table("stitching").unwrap();
+        let coded = |row: &str, seed: u64, revision: &str, code: Option<&str>| {
+            let mut r = record(row, "QT", seed, 1.0, 1.0);
+            r.git_revision = revision.into();
+            r.training_code = code.map(str::to_string);
+            r
+        };
+        let records = vec![
+            // One version over two revisions: fine.
+            coded("umaze", 0, "aaa", Some("c1")),
+            coded("umaze", 1, "bbb", Some("c1")),
+            // Two versions.
+            coded("medium", 0, "aaa", Some("c1")),
+            coded("medium", 1, "bbb", Some("c2")),
+            // A seed of uncommitted code, whose version nothing else shares.
+            coded("large", 0, "aaa", Some("c1")),
+            coded("large", 1, "bbb-dirty", None),
+            // Unstamped records of one revision are one version; of two, two.
+            coded("open", 0, "aaa", None),
+            coded("open", 1, "aaa", None),
+            coded("open-dense", 0, "aaa", None),
+            coded("open-dense", 1, "bbb", None),
+        ];
+        let stats = |row: &str| cell_stats(&records, row, "QT").unwrap();
+        assert_eq!(
+            (
+                stats("umaze").uncommitted_seeds,
+                stats("umaze").code_versions
+            ),
+            (0, 1)
+        );
+        assert_eq!(
+            (
+                stats("medium").uncommitted_seeds,
+                stats("medium").code_versions
+            ),
+            (0, 2)
+        );
+        assert_eq!(
+            (
+                stats("large").uncommitted_seeds,
+                stats("large").code_versions
+            ),
+            (1, 2)
+        );
+        assert_eq!(stats("open").code_versions, 1);
+        assert_eq!(stats("open-dense").code_versions, 2);
+        let md = markdown(&t, &preset("quick").unwrap(), &records);
+        let line = |row: &str| row_line(&md, row);
+        assert!(
+            !line("umaze").contains('‡') && !line("umaze").contains('§'),
+            "{md}"
+        );
+        assert!(
+            line("medium").contains(" §") && !line("medium").contains('‡'),
+            "{md}"
+        );
+        assert!(line("large").contains(" ‡ §"), "{md}");
+        assert!(md.contains("‡ (1 of 5 cells)"), "{md}");
+        assert!(md.contains("§ (3 of 5 cells)"), "{md}");
+        let csv = csv(&t, &preset("quick").unwrap(), &records);
+        let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+        let at = |name: &str| header.iter().position(|h| *h == name).unwrap();
+        let large = csv.lines().find(|l| l.contains(",large,QT,")).unwrap();
+        let fields: Vec<&str> = large.split(',').collect();
+        assert_eq!(fields[at("uncommitted_seeds")], "1");
+        assert_eq!(fields[at("training_code_versions")], "2");
+        // One committed version everywhere: no legend at all.
+        let clean = vec![records[0].clone(), records[1].clone()];
+        let md = markdown(&t, &preset("quick").unwrap(), &clean);
+        assert!(!md.contains('‡') && !md.contains('§'), "{md}");
     }
 
     /// A seal hashes the record as it re-serialises, so every float must parse back to the bit:

@@ -18,6 +18,7 @@ use crate::ablate::queue::{RunQueue, StageKey, Staged};
 use crate::ablate::report::{self, RunRecord};
 use crate::ablate::{self as plan, Preset, Run, Table};
 use crate::ablate::{report_aggregate, report_protocol};
+use crate::provenance;
 
 /// A sibling binary of this one (`collect`, `train`). Under `cargo run --bin ablate`, which
 /// builds only this binary, the siblings are built on first use with the same cargo, profile
@@ -125,27 +126,24 @@ pub(crate) fn ensure_dataset(
     Ok(loaded.manifest)
 }
 
-pub(crate) fn git_revision() -> String {
-    let run = |args: &[&str]| {
-        Command::new("git")
-            .args(args)
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-    };
-    match run(&["rev-parse", "HEAD"]) {
-        Some(rev) => {
-            let dirty = run(&["status", "--porcelain", "--untracked-files=no"])
-                .is_some_and(|s| !s.is_empty());
-            if dirty {
-                format!("{rev}-dirty")
-            } else {
-                rev
-            }
-        }
-        None => "unknown".into(),
+/// Refuses to train from a build of uncommitted code unless the user allows it: a record must
+/// name code someone can check out and build again.
+pub(crate) fn refuse_unpinned(uncommitted: &[&str], allow_dirty: bool) -> Result<()> {
+    if uncommitted.is_empty() || allow_dirty {
+        return Ok(());
     }
+    let shown: Vec<&str> = uncommitted.iter().take(8).copied().collect();
+    bail!(
+        "this build of qtbench was compiled from a tree with uncommitted changes ({}{}), so its \
+         records could not be reproduced: commit them and rebuild, or pass --allow-dirty (the \
+         records then say \"-dirty\" and the reports mark their cells)",
+        shown.join(", "),
+        if uncommitted.len() > shown.len() {
+            format!(" and {} more", uncommitted.len() - shown.len())
+        } else {
+            String::new()
+        }
+    )
 }
 
 /// Steps done so far by the `train` run writing `log`, from its last line.
@@ -195,6 +193,9 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
     let runs_dir = dir.join("runs");
     fs::create_dir_all(&runs_dir).with_context(|| format!("creating {}", runs_dir.display()))?;
     let pending = pending_runs(args, table, preset, &dir)?;
+    if !pending.is_empty() && !args.collect_only {
+        refuse_unpinned(&provenance::uncommitted(), args.allow_dirty)?;
+    }
     let manifests = collect_datasets(args, table, preset, &pending)?;
     if args.collect_only {
         return Ok(());
@@ -221,7 +222,7 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
             runs_dir: &runs_dir,
             cache: args.results.join("cache"),
             threads: (cores / jobs_side_by_side).max(1),
-            revision: git_revision(),
+            revision: provenance::revision_label(),
         },
     );
     // Each run is claimed before it trains, so two processes on one table (a second terminal,
@@ -246,6 +247,18 @@ fn pending_runs(args: &Options, table: &Table, preset: &Preset, dir: &Path) -> R
     }
     let mut pending: Vec<Run> = Vec::new();
     let mut out_of_date: Vec<(Run, RunRecord)> = Vec::new();
+    let mut unpinned: Vec<(Run, RunRecord)> = Vec::new();
+    // Marked from all of a cell's current records, whichever shard trains which seed.
+    // Only cells `--columns`/`--rows` select, which this process then trains.
+    let selected = selection(table, &args.columns, &args.rows)?;
+    let unpinned_cells: Vec<usize> = if args.retrain_unpinned {
+        unpinned_cells(table, &current_records(dir, table, preset)?)
+            .into_iter()
+            .filter(|&cell| selected(cell))
+            .collect()
+    } else {
+        Vec::new()
+    };
     for run in &runs {
         let path = dir.join(format!("{}.json", run.stem(table)));
         let record = match fs::read(&path) {
@@ -260,6 +273,14 @@ fn pending_runs(args: &Options, table: &Table, preset: &Preset, dir: &Path) -> R
             Err(_) => None,
         };
         match record {
+            Some(record)
+                if args.retrain_unpinned
+                    && unpinned_cells.contains(&run.cell)
+                    && record.training_code.as_deref() != Some(provenance::TRAINING_CODE) =>
+            {
+                unpinned.push((run.clone(), record));
+                pending.push(run.clone());
+            }
             Some(record) if plan::is_current(&record, table, preset) => {}
             Some(record) => {
                 out_of_date.push((run.clone(), record));
@@ -281,9 +302,22 @@ fn pending_runs(args: &Options, table: &Table, preset: &Preset, dir: &Path) -> R
             plan::run_key(cell, run.seed, preset),
         );
     }
-    // After superseding, so a copy is never moved away as out of date.
-    let (pending, adopted) = adopt_shared(&args.results, dir, table, preset, pending)?;
-    let pending = only_columns(table, &args.columns, pending)?;
+    if !unpinned.is_empty() {
+        let moved = supersede(dir, table, &unpinned)?;
+        eprintln!(
+            "{} finished runs of {} cells were trained by other code than this build's (uncommitted, \
+             or another version of the training code than their cell's other seeds); their records \
+             move to {} and they train again",
+            unpinned.len(),
+            unpinned_cells.len(),
+            moved.display()
+        );
+    }
+    // After superseding, so a copy is never moved away as out of date; a cell retrained for
+    // its code copies only runs of this build's code.
+    let only_code = args.retrain_unpinned.then_some(provenance::TRAINING_CODE);
+    let (pending, adopted) = adopt_shared(&args.results, dir, table, preset, pending, only_code)?;
+    let pending = only_cells(table, &args.columns, &args.rows, pending)?;
     eprintln!(
         "{}: {} runs planned at preset {}, {} in this shard, {} to do{}",
         table.name,
@@ -504,17 +538,44 @@ impl<'a> Workers<'a> {
 
 /// `pending` cut to the cells of `columns` (all of them when it is empty); a label the table
 /// lacks is an error naming the ones it has.
-fn only_columns(table: &Table, columns: &[String], pending: Vec<Run>) -> Result<Vec<Run>> {
-    if let Some(unknown) = columns.iter().find(|c| !table.columns.contains(c)) {
-        anyhow::bail!(
-            "--columns: the {} table has no column `{unknown}`; its columns: {}",
-            table.name,
-            table.columns.join(", ")
-        );
+/// Whether `--columns` and `--rows` select `cell` (an empty list selects every one); an unknown
+/// label is an error that lists the table's.
+fn selection<'t>(
+    table: &'t Table,
+    columns: &'t [String],
+    rows: &'t [String],
+) -> Result<impl Fn(usize) -> bool + 't> {
+    for (flag, asked, known) in [
+        ("--columns", columns, &table.columns),
+        ("--rows", rows, &table.rows),
+    ] {
+        if let Some(unknown) = asked.iter().find(|c| !known.contains(c)) {
+            let what = if flag == "--rows" { "row" } else { "column" };
+            anyhow::bail!(
+                "{flag}: the {} table has no {what} `{unknown}`; its {what}s: {}",
+                table.name,
+                known.join(", ")
+            );
+        }
     }
+    Ok(move |cell: usize| {
+        let cell = &table.cells[cell];
+        (columns.is_empty() || columns.contains(&cell.column))
+            && (rows.is_empty() || rows.contains(&cell.row))
+    })
+}
+
+/// The runs of `pending` whose cells `--columns` and `--rows` select.
+fn only_cells(
+    table: &Table,
+    columns: &[String],
+    rows: &[String],
+    pending: Vec<Run>,
+) -> Result<Vec<Run>> {
+    let selected = selection(table, columns, rows)?;
     Ok(pending
         .into_iter()
-        .filter(|run| columns.is_empty() || columns.contains(&table.cells[run.cell].column))
+        .filter(|run| selected(run.cell))
         .collect())
 }
 
@@ -561,6 +622,7 @@ pub(crate) fn adopt_shared(
     table: &Table,
     preset: &Preset,
     pending: Vec<Run>,
+    only_code: Option<&str>,
 ) -> Result<(Vec<Run>, usize)> {
     if pending.is_empty() {
         return Ok((pending, 0));
@@ -573,6 +635,7 @@ pub(crate) fn adopt_shared(
         let Some(source) = shared
             .get(&plan::run_key(cell, run.seed, preset))
             .filter(|r| r.method == cell.method && r.dataset == cell.dataset && r.seed == run.seed)
+            .filter(|r| only_code.is_none() || r.training_code.as_deref() == only_code)
         else {
             left.push(run);
             continue;
@@ -594,6 +657,21 @@ pub(crate) fn adopt_shared(
         adopted += 1;
     }
     Ok((left, adopted))
+}
+
+/// The cells (indices into `table.cells`) whose current records ran uncommitted code or more
+/// than one version of the training code: those the report marks ‡ or §.
+pub(crate) fn unpinned_cells(table: &Table, records: &[RunRecord]) -> Vec<usize> {
+    table
+        .cells
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| {
+            report::cell_stats(records, &c.row, &c.column)
+                .is_some_and(|s| s.uncommitted_seeds > 0 || s.code_versions > 1)
+        })
+        .map(|(i, _)| i)
+        .collect()
 }
 
 /// Whether `job`'s record exists and is what its cell runs now.
@@ -670,6 +748,18 @@ pub(crate) fn execute(
     }
     let train_result: serde_json::Value =
         serde_json::from_slice(&fs::read(out.join("result.json"))?)?;
+    // `train` is a sibling binary: one built from other code would make a record that names
+    // the wrong code.
+    let train_code = train_result["code"]["training_code_sha256"].as_str();
+    if train_code != Some(provenance::TRAINING_CODE) {
+        bail!(
+            "{} was built from other training code ({}) than this ablate ({}); rebuild both \
+             (cargo build --release --bins)",
+            sibling("train")?.display(),
+            train_code.unwrap_or("none recorded"),
+            provenance::TRAINING_CODE
+        );
+    }
     let score = |key: &str| {
         train_result["summary"][key][1]["mean_normalized"]
             .as_f64()
@@ -685,6 +775,7 @@ pub(crate) fn execute(
         seed: job.run.seed,
         preset: job.preset.clone(),
         git_revision: revision.to_string(),
+        training_code: Some(provenance::TRAINING_CODE.to_string()),
         last: score("last")?,
         best: score("best")?,
         // Training and evaluation of this process (a resumed run counts only its own part).
@@ -836,10 +927,118 @@ mod tests {
         assert!(pending
             .iter()
             .all(|r| ["QT", "IQL"].contains(&stitching.cells[r.cell].column.as_str())));
-        let unknown = only_columns(&stitching, &["BC".to_string()], Vec::new()).unwrap_err();
+        let unknown = only_cells(&stitching, &["BC".to_string()], &[], Vec::new()).unwrap_err();
         assert!(unknown.to_string().contains("no column `BC`"), "{unknown}");
+        let unknown = only_cells(&stitching, &[], &["huge".to_string()], Vec::new()).unwrap_err();
+        assert!(unknown.to_string().contains("no row `huge`"), "{unknown}");
+        let both = only_cells(
+            &stitching,
+            &["QT".to_string()],
+            &["umaze".to_string(), "large".to_string()],
+            plan(&stitching, &five),
+        )
+        .unwrap();
+        assert_eq!(both.len(), 2 * 5);
+        assert!(both.iter().all(|r| {
+            let cell = &stitching.cells[r.cell];
+            cell.column == "QT" && ["umaze", "large"].contains(&cell.row.as_str())
+        }));
         let runs = plan(&stitching, &five);
-        assert_eq!(only_columns(&stitching, &[], runs.clone()).unwrap(), runs);
+        assert_eq!(
+            only_cells(&stitching, &[], &[], runs.clone()).unwrap(),
+            runs
+        );
+    }
+
+    #[test]
+    fn a_build_of_uncommitted_code_trains_only_when_allowed() {
+        assert!(refuse_unpinned(&[], false).is_ok());
+        assert!(refuse_unpinned(&["src/train/run.rs"], true).is_ok());
+        let err = refuse_unpinned(&["src/train/run.rs"], false).unwrap_err();
+        let err = err.to_string();
+        assert!(
+            err.contains("src/train/run.rs") && err.contains("--allow-dirty"),
+            "{err}"
+        );
+        let many: Vec<String> = (0..11).map(|i| format!("f{i}.rs")).collect();
+        let many: Vec<&str> = many.iter().map(String::as_str).collect();
+        let err = refuse_unpinned(&many, false).unwrap_err().to_string();
+        assert!(
+            err.contains("f7.rs and 3 more") && !err.contains("f8.rs"),
+            "{err}"
+        );
+    }
+
+    /// `--retrain-unpinned` supersedes, in a cell of mixed or uncommitted code, exactly the
+    /// seeds this build did not train, and leaves a cell of one committed version alone.
+    #[test]
+    fn retraining_unpinned_cells_takes_only_their_seeds_of_other_code() {
+        let results = tempfile::tempdir().unwrap();
+        let quick = preset("quick").unwrap();
+        let stitching = table("stitching").unwrap();
+        let dir = table_dir(results.path(), &stitching, &quick);
+        std::fs::create_dir_all(&dir).unwrap();
+        let write = |row: &str, seed: u64, revision: &str, code: Option<&str>| {
+            let mut r = record_of(&stitching, row, "QT", seed, &quick);
+            r.git_revision = revision.into();
+            r.training_code = code.map(str::to_string);
+            let path = dir.join(format!("{row}--QT-s{seed}.json"));
+            std::fs::write(path, serde_json::to_vec(&r.sealed()).unwrap()).unwrap();
+        };
+        let this = provenance::TRAINING_CODE;
+        for seed in 0..3 {
+            // Mixed: seed 0 is this build's code, 1 another version, 2 uncommitted.
+            let (revision, code) = match seed {
+                0 => ("aaa", Some(this)),
+                1 => ("bbb", Some("other")),
+                _ => ("ccc-dirty", None),
+            };
+            write("umaze", seed, revision, code);
+            // One committed version, not this build's: left alone.
+            write("medium", seed, "bbb", Some("other"));
+        }
+        #[derive(clap::Parser)]
+        struct Command {
+            #[command(flatten)]
+            options: Options,
+        }
+        let options = |extra: &[&str]| {
+            let mut args = vec!["ablate", "--results", results.path().to_str().unwrap()];
+            args.extend(extra);
+            <Command as clap::Parser>::try_parse_from(args)
+                .unwrap()
+                .options
+        };
+        let stems = |runs: Vec<Run>| -> Vec<String> {
+            runs.iter()
+                .map(|r| r.stem(&stitching))
+                .filter(|s| s.starts_with("umaze--QT") || s.starts_with("medium--QT"))
+                .collect()
+        };
+        let plain = pending_runs(&options(&[]), &stitching, &quick, &dir).unwrap();
+        assert!(
+            stems(plain).is_empty(),
+            "without the flag nothing finished trains"
+        );
+        let retrain =
+            pending_runs(&options(&["--retrain-unpinned"]), &stitching, &quick, &dir).unwrap();
+        assert_eq!(stems(retrain), ["umaze--QT-s1", "umaze--QT-s2"]);
+        // Not selected by --rows: nothing moves (what moves must train in this process).
+        let other_row = pending_runs(
+            &options(&["--retrain-unpinned", "--rows", "medium"]),
+            &stitching,
+            &quick,
+            &dir,
+        )
+        .unwrap();
+        assert!(stems(other_row).is_empty());
+        let moved: Vec<String> = std::fs::read_dir(dir.join("superseded"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(moved.len(), 2, "{moved:?}");
+        assert!(dir.join("umaze--QT-s0.json").exists());
+        assert!(dir.join("medium--QT-s1.json").exists());
     }
 
     #[test]
@@ -872,7 +1071,7 @@ mod tests {
         let before = pending.len();
         assert_eq!(before, 3 * 7);
         let (left, adopted) =
-            adopt_shared(results.path(), &main_dir, &main, &quick, pending).unwrap();
+            adopt_shared(results.path(), &main_dir, &main, &quick, pending, None).unwrap();
         assert_eq!((left.len(), adopted), (before - 1, 1));
         let stem = |r: &Run| r.stem(&main);
         assert!(left.iter().all(|r| stem(r) != "maze2d-umaze--QT-s0"));
@@ -897,7 +1096,7 @@ mod tests {
             seed: 1,
         }];
         let (left, adopted) =
-            adopt_shared(results.path(), &main_dir, &main, &quick, seed1).unwrap();
+            adopt_shared(results.path(), &main_dir, &main, &quick, seed1, None).unwrap();
         assert_eq!((left.len(), adopted), (1, 0));
         let longer = quick
             .clone()
@@ -908,7 +1107,7 @@ mod tests {
             seed: 0,
         }];
         let (left, adopted) =
-            adopt_shared(results.path(), &main_dir, &main, &longer, seed0).unwrap();
+            adopt_shared(results.path(), &main_dir, &main, &longer, seed0, None).unwrap();
         assert_eq!((left.len(), adopted), (1, 0));
     }
 }

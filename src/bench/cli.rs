@@ -17,7 +17,7 @@ use super::measure::{bench_envs, bench_eval, bench_train, train_one, Baselines};
 /// (experiments/anchors/: the official QT step, CORL's CQL step, Gymnasium / MuJoCo loops), twice,
 /// and only those same-run ratios are printed; without it the figures are absolute.
 #[derive(Debug, Parser)]
-#[command(version, about, long_about)]
+#[command(version, long_version = crate::provenance::LONG_VERSION, about, long_about)]
 pub struct Args {
     /// A Python with the anchors' packages (see experiments/anchors/setup.sh).
     #[arg(long, global = true, value_name = "PYTHON")]

@@ -58,7 +58,7 @@ pub(crate) enum Target {
 /// Writes <out>/log.jsonl (losses and evaluations), <out>/checkpoint/ (resumable) and
 /// <out>/result.json (last and best evaluation, labelled) atomically.
 #[derive(Debug, Parser)]
-#[command(version, about, long_about)]
+#[command(version, long_version = crate::provenance::LONG_VERSION, about, long_about)]
 pub struct Args {
     /// Dataset directory written by `collect` (e.g. data/maze2d-umaze-v1).
     #[arg(long)]

@@ -67,6 +67,9 @@ pub(crate) fn cql_stage(
     if args.precision != MatmulPrecision::F32 {
         key["matmul_precision"] = serde_json::json!(args.precision);
     }
+    // A stage another version of the training code made is another stage: a QDT run's record
+    // names one code for both of its stages.
+    key["training_code"] = serde_json::json!(crate::provenance::TRAINING_CODE);
     let key = &sha256_hex(key.to_string().as_bytes())[..16];
     let dir = args
         .cache_dir
@@ -124,6 +127,7 @@ pub(crate) fn cql_stage(
             "dataset_sha256": manifest.sha256,
             "device": args.device.to_string(),
             "matmul_precision": args.precision,
+            "code": crate::provenance::code_json(),
         }),
         record,
         rtg_targets: Vec::new(),

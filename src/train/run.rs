@@ -51,6 +51,7 @@ fn run_extra(args: &Args) -> serde_json::Value {
     let mut extra = serde_json::json!({
         "device": args.device.to_string(),
         "matmul_precision": args.precision,
+        "code": crate::provenance::code_json(),
     });
     if let Some(env_id) = &args.eval_env {
         extra["eval_env"] = serde_json::json!(env_id);
@@ -192,6 +193,10 @@ fn train_cql(run: &RunContext) -> Result<()> {
         for name in ["result.json", "log.jsonl"] {
             let bytes = fs::read(stage.join(name))?;
             write_atomic(&run.out.join(name), &bytes)?;
+        }
+        // The last evaluation's paths, for recordings, where the stage kept them.
+        if let Ok(bytes) = fs::read(stage.join("last_eval_paths.json")) {
+            write_atomic(&run.out.join("last_eval_paths.json"), &bytes)?;
         }
     }
     print_result(manifest, args.method, config.seed, &summary, run.out);
