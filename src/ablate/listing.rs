@@ -231,6 +231,34 @@ fn write_list(
             ),
             left.len()
         )?;
+        let unpinned = runner::unpinned_cells(&table, &records);
+        if !unpinned.is_empty() {
+            let runs: Vec<&RunRecord> = records
+                .iter()
+                .filter(|r| {
+                    unpinned
+                        .iter()
+                        .any(|&c| table.cells[c].row == r.row && table.cells[c].column == r.column)
+                })
+                .collect();
+            let seconds: Option<f64> = runs
+                .iter()
+                .map(|r| {
+                    let cell = table
+                        .cell(&r.row, &r.column)
+                        .expect("a current record's cell");
+                    run_seconds(&table, cell, preset, &records, &elsewhere)
+                })
+                .sum();
+            writeln!(
+                out,
+                "  {} cells marked ‡ (uncommitted code) or § (mixed training code), {} finished runs: \
+                 {} for `--retrain-unpinned` to train them again with this build",
+                unpinned.len(),
+                runs.len(),
+                hours(seconds, "about ")
+            )?;
+        }
         let mut methods: Vec<Method> = Vec::new();
         for cell in &table.cells {
             if !methods.contains(&cell.method) {
@@ -328,4 +356,50 @@ pub(crate) fn write_curves(dir: &Path, paired: &[String]) -> Result<()> {
         eprintln!("wrote {}", path.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ablate::presets::preset;
+    use crate::ablate::report::record_of;
+    use crate::ablate::tables::table;
+
+    #[test]
+    fn the_listing_counts_the_runs_of_marked_cells() {
+        let results = tempfile::tempdir().unwrap();
+        let quick = preset("quick").unwrap();
+        let stitching = table("stitching").unwrap();
+        let dir = plan::table_dir(results.path(), &stitching, &quick);
+        std::fs::create_dir_all(&dir).unwrap();
+        let listing = || {
+            let mut out = Vec::new();
+            write_list(&mut out, results.path(), Some("stitching"), &quick).unwrap();
+            String::from_utf8(out).unwrap()
+        };
+        for (seed, code) in [(0, "a"), (1, "a"), (2, "b")] {
+            let mut r = record_of(&stitching, "umaze", "QT", seed, &quick);
+            r.training_code = Some(code.into());
+            r.wall_seconds = 100.0;
+            let path = dir.join(format!("umaze--QT-s{seed}.json"));
+            std::fs::write(path, serde_json::to_vec(&r.sealed()).unwrap()).unwrap();
+        }
+        let text = listing();
+        assert!(
+            text.contains(
+                "1 cells marked ‡ (uncommitted code) or § (mixed training code), 3 finished runs"
+            ),
+            "{text}"
+        );
+        // One version: nothing to say.
+        let mut r = record_of(&stitching, "umaze", "QT", 2, &quick);
+        r.training_code = Some("a".into());
+        r.wall_seconds = 100.0;
+        std::fs::write(
+            dir.join("umaze--QT-s2.json"),
+            serde_json::to_vec(&r.sealed()).unwrap(),
+        )
+        .unwrap();
+        assert!(!listing().contains("marked"), "{}", listing());
+    }
 }
