@@ -102,6 +102,12 @@ fn the_smoke_stitching_table_fills_every_cell_and_draws_its_picture() {
         .unwrap();
     assert!(again.status.success(), "{}", stderr(&again));
     assert!(stderr(&again).contains("0 to do"), "{}", stderr(&again));
+    // What each maze run's last evaluation did, in moves from the goal.
+    assert!(
+        stderr(&again).contains("stitching/medium/QT/s0: last evaluation's 2 episodes start"),
+        "{}",
+        stderr(&again)
+    );
     assert_eq!(records(&dir), before);
     // Table 1's sparse-maze cells are these runs: `list` counts them as copies, not work.
     let list = Command::new(env!("CARGO_BIN_EXE_ablate"))
@@ -135,6 +141,9 @@ fn the_smoke_stitching_table_fills_every_cell_and_draws_its_picture() {
             "/stitching/medium/QT/s0/train/bc_loss",
             "/stitching/medium/CQL/s0/train/cql_qf1_diff",
             "/stitching/medium/QT/s0/last_eval/paths",
+            // The row's data, and CQL's paths kept from its stage.
+            "/stitching/medium/data",
+            "/stitching/medium/CQL/s0/last_eval/paths",
         ] {
             assert!(entities.contains(path), "{path} missing from {entities:?}");
         }
