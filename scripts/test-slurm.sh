@@ -224,4 +224,4 @@ submit --wait >/dev/null || fail "the second submission failed"
 check_records "$dir3" 48
 check_trained_once "$work/jobs3/*.out" 48
 
-say "passed"
+say "passed in $SECONDS s"

@@ -695,16 +695,18 @@ pub(crate) fn execute(
     let cell = &job.table.cells[job.run.cell];
     let stem = job.run.stem(job.table);
     let out = runs_dir.join(&stem);
-    // A half-done run of other settings cannot resume (train refuses its checkpoint): start it
-    // over. A working directory without a key predates keys; train checks its checkpoint.
+    // A half-done run of other settings, or of other training code, cannot resume (train
+    // refuses its checkpoint): start it over. A working directory without a key predates keys;
+    // train checks its checkpoint.
     let key = plan::run_key(cell, job.run.seed, job.preset);
+    let stamp = format!("{key}\ntraining code {}", provenance::TRAINING_CODE);
     let key_path = out.join("run-key.txt");
-    if fs::read_to_string(&key_path).is_ok_and(|k| k != key) {
+    if fs::read_to_string(&key_path).is_ok_and(|k| k != stamp) {
         fs::remove_dir_all(&out)
-            .with_context(|| format!("clearing {} (other settings)", out.display()))?;
+            .with_context(|| format!("clearing {} (other settings or code)", out.display()))?;
     }
     fs::create_dir_all(&out)?;
-    write_atomic(&key_path, key.as_bytes())?;
+    write_atomic(&key_path, stamp.as_bytes())?;
     let args = plan::train_args(
         cell,
         job.run.seed,

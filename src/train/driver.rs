@@ -161,7 +161,8 @@ fn write_last_paths(
 }
 
 /// A resumed run's summary (its log cut back to the checkpoint), or a fresh one (its old log
-/// removed); a checkpoint trained at another matmul precision is refused, not mixed.
+/// removed); a checkpoint trained at another matmul precision, or by other training code, is
+/// refused, not mixed.
 pub(crate) fn start_summary(
     resumed: Option<RunSummary>,
     out: &Path,
@@ -182,6 +183,7 @@ pub(crate) fn start_summary(
                     summary.matmul_precision
                 );
             }
+            refuse_other_code(summary.training_code.as_deref(), out)?;
             eprintln!("resuming {} at step {step}", out.display());
             truncate_log(&log_path, step)?;
             Ok(summary)
@@ -197,9 +199,24 @@ pub(crate) fn start_summary(
                 seed,
                 steps,
                 matmul_precision: matmul_precision(),
+                training_code: Some(crate::provenance::TRAINING_CODE.to_string()),
                 ..RunSummary::default()
             })
         }
+    }
+}
+
+/// A checkpoint whose first steps other training code made cannot continue under this build:
+/// the run would name one code and be two.
+fn refuse_other_code(checkpoint_code: Option<&str>, out: &Path) -> Result<()> {
+    match checkpoint_code {
+        Some(code) if code != crate::provenance::TRAINING_CODE => anyhow::bail!(
+            "{} was trained by other training code ({code}) than this build's ({}); pass \
+             --restart to train it from the start",
+            out.display(),
+            crate::provenance::TRAINING_CODE
+        ),
+        _ => Ok(()),
     }
 }
 
@@ -213,6 +230,20 @@ pub(crate) fn resume_hint(out: &Path) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_checkpoint_of_other_training_code_is_not_resumed() {
+        let out = Path::new("run");
+        assert!(refuse_other_code(Some(crate::provenance::TRAINING_CODE), out).is_ok());
+        assert!(
+            refuse_other_code(None, out).is_ok(),
+            "a checkpoint from before digests"
+        );
+        let err = refuse_other_code(Some("0123"), out)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("0123") && err.contains("--restart"), "{err}");
+    }
 
     #[test]
     fn a_resumed_log_keeps_each_step_before_its_checkpoint_once() {

@@ -31,6 +31,10 @@ pub(crate) struct RunSummary {
     /// How the linear layers multiplied (absent: f32, as every run before bf16 existed).
     #[serde(default, skip_serializing_if = "is_f32")]
     pub(crate) matmul_precision: MatmulPrecision,
+    /// The training code's digest (`provenance::TRAINING_CODE`) that trained the run from its
+    /// first step: a checkpoint of other code is not resumed (absent in runs from before).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(crate) training_code: Option<String>,
 }
 
 fn is_zero(seconds: &f64) -> bool {
