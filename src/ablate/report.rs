@@ -219,8 +219,9 @@ pub fn raised_fraction(record: &RunRecord) -> Option<f64> {
 
 /// What a QDT cell is to DT's cell of its row: identical (its relabelling raised no
 /// return-to-go on any seed, so its DT saw DT's batches, and every seed scored exactly as DT's
-/// did), unrelabelled but not identical (the two cells' seeds ran different code or CPUs), or
-/// neither (not a QDT cell, or one whose relabelling raised returns-to-go).
+/// did), unrelabelled but not identical (returns-to-go that differ from DT's within the
+/// raise's tolerance, or seeds of other code or CPUs), or neither (not a QDT cell, or one whose
+/// relabelling raised returns-to-go).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum AgainstDt {
     Identical,
@@ -299,9 +300,10 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
             "row's"
         },
         if table.cells.iter().any(|c| c.method == Method::Qdt) {
-            " \"≡ DT\": a QDT cell whose CQL value raised no return-to-go on any seed, so its DT saw DT's \
-             batches, and whose every seed scored exactly as DT's; \"(RTG as DT's)\": raised none \
-             either, but its seeds' scores differ from DT's (the two cells ran different code or CPUs)."
+            " \"≡ DT\": a QDT cell whose CQL value raised no return-to-go on any seed (beyond a 0.1 % \
+             tolerance) and whose every seed scored exactly as DT's, so its DT saw DT's batches; \
+             \"(RTG as DT's)\": raised none either, but its seeds did not score as DT's (returns-to-go \
+             that differ from DT's within the tolerance, or cells of other code or CPUs)."
         } else {
             ""
         }

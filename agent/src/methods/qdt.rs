@@ -74,8 +74,9 @@ pub fn relabel_returns(rewards: &[f32], trajectories: &[Range<usize>], values: &
     rtg
 }
 
-/// How many relabelled returns-to-go exceed the true (undiscounted) ones, and the mean raise
-/// of those: a relabelling that raised none gives DT exactly DT's batches.
+/// How many relabelled returns-to-go exceed the true (undiscounted) ones by more than a 0.1 %
+/// tolerance, and the mean raise of those: a relabelling that raised none gives DT DT's
+/// batches up to that tolerance (exactly, only where no value came within it).
 pub fn raised_returns(
     rewards: &[f32],
     trajectories: &[Range<usize>],
