@@ -196,6 +196,18 @@ pub fn cell_stats(records: &[RunRecord], row: &str, column: &str) -> Option<Cell
     })
 }
 
+impl CellStats {
+    /// Marked ‡: a seed was trained from uncommitted code.
+    pub fn has_uncommitted_code(&self) -> bool {
+        self.uncommitted_seeds > 0
+    }
+
+    /// Marked §: the seeds ran more than one version of the training code.
+    pub fn mixes_code(&self) -> bool {
+        self.code_versions > 1
+    }
+}
+
 /// Whether the record's run was trained by a build with uncommitted changes (or one whose
 /// revision is unknown).
 pub fn is_uncommitted(record: &RunRecord) -> bool {
@@ -418,8 +430,8 @@ pub fn markdown(table: &Table, preset: &Preset, records: &[RunRecord]) -> String
                         };
                         let code = format!(
                             "{}{}",
-                            if s.uncommitted_seeds > 0 { " ‡" } else { "" },
-                            if s.code_versions > 1 { " §" } else { "" }
+                            if s.has_uncommitted_code() { " ‡" } else { "" },
+                            if s.mixes_code() { " §" } else { "" }
                         );
                         let paper_style = s
                             .paper_best
@@ -472,8 +484,8 @@ fn code_legend(table: &Table, records: &[RunRecord]) -> Option<String> {
         .iter()
         .filter_map(|c| cell_stats(records, &c.row, &c.column))
         .collect();
-    let uncommitted = stats.iter().filter(|s| s.uncommitted_seeds > 0).count();
-    let mixed = stats.iter().filter(|s| s.code_versions > 1).count();
+    let uncommitted = stats.iter().filter(|s| s.has_uncommitted_code()).count();
+    let mixed = stats.iter().filter(|s| s.mixes_code()).count();
     let mut parts = Vec::new();
     if uncommitted > 0 {
         parts.push(format!(

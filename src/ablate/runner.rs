@@ -146,6 +146,31 @@ pub(crate) fn refuse_unpinned(uncommitted: &[&str], allow_dirty: bool) -> Result
     )
 }
 
+/// Refuses a `train` beside this ablate that was built from other training code, before any
+/// run trains (each record also checks it, for a binary replaced mid-table): its
+/// `--version` names the digest's first 16 digits, as this build's does.
+fn refuse_train_of_other_code() -> Result<()> {
+    let train = sibling("train")?;
+    let out = Command::new(&train)
+        .arg("--version")
+        .output()
+        .with_context(|| format!("running {} --version", train.display()))?;
+    let version = String::from_utf8_lossy(&out.stdout);
+    if !version.contains(&format!(
+        "training code {}",
+        &provenance::TRAINING_CODE[..16]
+    )) {
+        bail!(
+            "{} was built from other training code than this ablate ({}: `{}`); rebuild both \
+             (cargo build --release --bins)",
+            train.display(),
+            provenance::LONG_VERSION,
+            version.trim()
+        );
+    }
+    Ok(())
+}
+
 /// Steps done so far by the `train` run writing `log`, from its last line.
 pub(crate) fn steps_done(log: &Path) -> Option<u64> {
     let text = fs::read_to_string(log).ok()?;
@@ -195,6 +220,7 @@ pub(crate) fn run_table(args: &Options, table: &Table, preset: &Preset) -> Resul
     let pending = pending_runs(args, table, preset, &dir)?;
     if !pending.is_empty() && !args.collect_only {
         refuse_unpinned(&provenance::uncommitted(), args.allow_dirty)?;
+        refuse_train_of_other_code()?;
     }
     let manifests = collect_datasets(args, table, preset, &pending)?;
     if args.collect_only {
@@ -317,7 +343,10 @@ fn pending_runs(args: &Options, table: &Table, preset: &Preset, dir: &Path) -> R
     // its code copies only runs of this build's code.
     let only_code = args.retrain_unpinned.then_some(provenance::TRAINING_CODE);
     let (pending, adopted) = adopt_shared(&args.results, dir, table, preset, pending, only_code)?;
-    let pending = only_cells(table, &args.columns, &args.rows, pending)?;
+    let pending: Vec<Run> = pending
+        .into_iter()
+        .filter(|run| selected(run.cell))
+        .collect();
     eprintln!(
         "{}: {} runs planned at preset {}, {} in this shard, {} to do{}",
         table.name,
@@ -536,8 +565,6 @@ impl<'a> Workers<'a> {
     }
 }
 
-/// `pending` cut to the cells of `columns` (all of them when it is empty); a label the table
-/// lacks is an error naming the ones it has.
 /// Whether `--columns` and `--rows` select `cell` (an empty list selects every one); an unknown
 /// label is an error that lists the table's.
 fn selection<'t>(
@@ -563,20 +590,6 @@ fn selection<'t>(
         (columns.is_empty() || columns.contains(&cell.column))
             && (rows.is_empty() || rows.contains(&cell.row))
     })
-}
-
-/// The runs of `pending` whose cells `--columns` and `--rows` select.
-fn only_cells(
-    table: &Table,
-    columns: &[String],
-    rows: &[String],
-    pending: Vec<Run>,
-) -> Result<Vec<Run>> {
-    let selected = selection(table, columns, rows)?;
-    Ok(pending
-        .into_iter()
-        .filter(|run| selected(run.cell))
-        .collect())
 }
 
 /// Every current record of the tables other than `table` at `preset`, by the key it was
@@ -668,7 +681,7 @@ pub(crate) fn unpinned_cells(table: &Table, records: &[RunRecord]) -> Vec<usize>
         .enumerate()
         .filter(|(_, c)| {
             report::cell_stats(records, &c.row, &c.column)
-                .is_some_and(|s| s.uncommitted_seeds > 0 || s.code_versions > 1)
+                .is_some_and(|s| s.has_uncommitted_code() || s.mixes_code())
         })
         .map(|(i, _)| i)
         .collect()
@@ -890,6 +903,20 @@ mod tests {
     use crate::ablate::presets::preset;
     use crate::ablate::report::{self, record_of, RunRecord};
     use crate::ablate::tables::table;
+
+    /// The runs of `pending` whose cells `--columns` and `--rows` select.
+    fn only_cells(
+        table: &Table,
+        columns: &[String],
+        rows: &[String],
+        pending: Vec<Run>,
+    ) -> Result<Vec<Run>> {
+        let selected = selection(table, columns, rows)?;
+        Ok(pending
+            .into_iter()
+            .filter(|run| selected(run.cell))
+            .collect())
+    }
 
     #[test]
     fn more_seeds_keep_the_seeds_a_table_has_and_train_only_the_columns_asked_for() {
