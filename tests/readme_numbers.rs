@@ -244,21 +244,23 @@ fn readme_aggregates_quote_their_reports() {
         ("Stitching", "stitching"),
         ("Table 5", "sparse-reward"),
     ];
+    // The report of the last IQM row and its aggregates, read once for its P(QT > X) row too.
     let mut current = None;
     let mut checked = 0;
     let mut wrong = Vec::new();
     for row in &table.rows {
-        let (report_row, source) = if row[0].ends_with(": IQM") {
+        let report_row = if row[0].ends_with(": IQM") {
             current = sources
                 .iter()
                 .find(|(prefix, _)| row[0].starts_with(prefix))
-                .map(|(_, s)| *s);
-            ("IQM, **last**", current)
+                .map(|(_, s)| (*s, report_aggregates(s)));
+            "IQM, **last**"
         } else {
-            ("P(QT > X), last", current)
+            "P(QT > X), last"
         };
-        let source = source.unwrap_or_else(|| panic!("no report for the row {:?}", row[0]));
-        let aggregates = report_aggregates(source);
+        let (source, aggregates) = current
+            .as_ref()
+            .unwrap_or_else(|| panic!("no report for the row {:?}", row[0]));
         for (column, cell) in table.header[1..].iter().zip(&row[1..]) {
             let ours = normalise(&cell.replace("**", ""));
             let theirs = aggregates.get(&(report_row.to_string(), column.clone()));
