@@ -3,7 +3,7 @@
 //! carried one).
 
 use std::io::{Read, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
 use anyhow::{bail, Context, Result};
@@ -51,6 +51,26 @@ pub fn code_json() -> serde_json::Value {
         "training_code_sha256": TRAINING_CODE,
         "uncommitted": uncommitted(),
     })
+}
+
+/// This running binary's path, for starting a copy of it or naming it in a script. A binary
+/// rebuilt or removed while it runs keeps running, but its path then names nothing (Linux
+/// reports it as "… (deleted)"), and a child started from it fails with a bare "No such file
+/// or directory".
+pub fn this_binary() -> Result<PathBuf> {
+    let path = std::env::current_exe().context("locating this binary")?;
+    running_binary_exists(path)
+}
+
+fn running_binary_exists(path: PathBuf) -> Result<PathBuf> {
+    if !path.exists() {
+        bail!(
+            "this binary, {}, was replaced or removed while it ran (a rebuild in its target \
+             directory?); run it again",
+            path.display()
+        );
+    }
+    Ok(path)
 }
 
 /// The training-code digest of `revision` as committed in the repository at `repo`: the same
@@ -130,6 +150,22 @@ pub fn training_code_at(repo: &Path, revision: &str) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_binary_replaced_while_it_runs_is_named_in_the_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let gone = dir.path().join("bench (deleted)");
+        let error = running_binary_exists(gone.clone()).unwrap_err().to_string();
+        assert!(
+            error.contains("replaced or removed while it ran"),
+            "{error}"
+        );
+        assert!(error.contains(&gone.display().to_string()), "{error}");
+        let here = dir.path().join("bench");
+        std::fs::write(&here, b"").unwrap();
+        assert_eq!(running_binary_exists(here.clone()).unwrap(), here);
+        assert!(this_binary().unwrap().exists());
+    }
 
     #[test]
     fn training_code_is_the_listed_paths_and_what_is_under_them() {

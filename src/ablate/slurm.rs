@@ -193,7 +193,7 @@ pub fn script(
     let left = runs_left(&options.results, table, preset)?;
     let all = plan::plan(table, preset);
     let array = size_array(&all, &left, args.shards, time, args.cpus_per_task)?;
-    let ablate = std::env::current_exe().context("locating this ablate")?;
+    let ablate = crate::provenance::this_binary()?;
     let mut command = vec![
         quoted(&ablate.display().to_string()),
         table.name.to_string(),

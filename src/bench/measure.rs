@@ -3,7 +3,7 @@
 use std::hint::black_box;
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use qtbench_agent::precision::MatmulPrecision;
 use qtbench_agent::{
     evaluate, evaluate_actor, CqlConfig, CqlTrainer, DeviceChoice, EvalConfig, IqlConfig,
@@ -486,7 +486,7 @@ fn measure_step(
     baselines: &Baselines,
     variant: Variant,
 ) -> Result<(f64, f64, f64, f64)> {
-    let exe = std::env::current_exe()?;
+    let exe = crate::provenance::this_binary()?;
     let steps = steps.to_string();
     let device_name = device.to_string();
     let mut args = vec!["train-one", "--config", name, "--steps", &steps];
@@ -505,7 +505,8 @@ fn measure_step(
     let out = std::process::Command::new(&exe)
         .args(args)
         .env("RAYON_NUM_THREADS", threads.to_string())
-        .output()?;
+        .output()
+        .with_context(|| format!("starting {} train-one", exe.display()))?;
     if !out.status.success() {
         anyhow::bail!("{}", String::from_utf8_lossy(&out.stderr));
     }
