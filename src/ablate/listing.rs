@@ -13,13 +13,11 @@ use crate::ablate::runner::{self, current_records};
 use crate::ablate::{self as plan, Preset, Table, PRESET_NAMES, TABLE_NAMES};
 
 /// Training steps per second of `method` on `network`, the official schedule's evaluations
-/// left out: the mean over `records` (the table's own finished runs, else every finished run
-/// under the results directory) that ran it; `None` when no run of it has finished anywhere,
-/// so `list` says "unknown" instead of guessing.
+/// left out: the mean over the `records` that ran it; `None` when none did.
 pub(crate) fn steps_per_second(
     method: Method,
     network: &str,
-    records: &[RunRecord],
+    records: &[&RunRecord],
 ) -> Option<f64> {
     mean_of(
         records
@@ -44,7 +42,7 @@ pub(crate) fn paper_episode_seconds(
     method: Method,
     dataset: &str,
     network: &str,
-    records: &[RunRecord],
+    records: &[&RunRecord],
 ) -> Option<f64> {
     let family = qtbench_envs::EnvFamily::is_maze;
     let rate = |same: &dyn Fn(&RunRecord) -> bool| {
@@ -59,24 +57,57 @@ pub(crate) fn paper_episode_seconds(
     rate(&|r| r.dataset == dataset).or_else(|| rate(&|r| family(&r.dataset) == family(dataset)))
 }
 
+/// The value a cell passes to `train` after `flag`, if it passes the flag.
+fn flag_value<'a>(cell: &'a plan::Cell, flag: &str) -> Option<&'a str> {
+    value_after(
+        cell.args.iter().filter_map(|a| match a {
+            plan::Arg::Plain(s) => Some(s.as_str()),
+            plan::Arg::RtgFraction(_) => None,
+        }),
+        flag,
+    )
+}
+
+/// The word after `flag` in `words`.
+fn value_after<'a>(words: impl Iterator<Item = &'a str>, flag: &str) -> Option<&'a str> {
+    let words: Vec<&str> = words.collect();
+    words.windows(2).find(|w| w[0] == flag).map(|w| w[1])
+}
+
 /// The official-schedule episodes a cell asks each run for (`--paper-evals N` ×
 /// `--paper-eval-episodes`, 10 unless it says otherwise), 0 when it asks for none.
 fn paper_episodes(cell: &plan::Cell) -> usize {
-    let plain: Vec<&str> = cell
-        .args
-        .iter()
-        .filter_map(|a| match a {
-            plan::Arg::Plain(s) => Some(s.as_str()),
-            plan::Arg::RtgFraction(_) => None,
-        })
-        .collect();
-    let value = |flag: &str| {
-        plain
-            .windows(2)
-            .find(|w| w[0] == flag)
-            .and_then(|w| w[1].parse::<usize>().ok())
-    };
+    let value = |flag: &str| flag_value(cell, flag).and_then(|v| v.parse::<usize>().ok());
     value("--paper-evals").map_or(0, |n| n * value("--paper-eval-episodes").unwrap_or(10))
+}
+
+/// Whether `record` trained at the context length a cell asks for: `Some(K)` (`--context K`),
+/// the context its result's configuration records; `None` (the method's default), a run whose
+/// flags set none. A record older than run keys, whose flags are unknown, counts as one at
+/// the default.
+fn trained_at_context(record: &RunRecord, context: Option<&str>) -> bool {
+    match context {
+        Some(k) => {
+            let trained = record
+                .train_result
+                .get("config")
+                .and_then(|c| c.get("context"))
+                .and_then(serde_json::Value::as_u64);
+            trained.is_some_and(|t| k.parse() == Ok(t))
+        }
+        None => record
+            .run_key
+            .as_deref()
+            .is_none_or(|key| value_after(key.split_whitespace(), "--context").is_none()),
+    }
+}
+
+/// The `records` that trained at `context` ([`trained_at_context`]).
+fn at_context<'r>(records: &'r [RunRecord], context: Option<&str>) -> Vec<&'r RunRecord> {
+    records
+        .iter()
+        .filter(|r| trained_at_context(r, context))
+        .collect()
 }
 
 /// Every readable record under `results` (`<results>/<table>/<preset>/*.json`), for speeds
@@ -98,6 +129,10 @@ fn all_records(results: &Path) -> Vec<RunRecord> {
 
 /// Estimated seconds of one run of `cell` on one job. A QDT cell adds its CQL stage unless
 /// the table's CQL cell on the same dataset trains (and caches) it.
+///
+/// A step's cost grows with the context length (attention is quadratic in it), so a cell is
+/// timed from the runs at its own context first: the table's, then any table's; only where
+/// no run at that context has finished, from every run of the method.
 pub(crate) fn run_seconds(
     table: &Table,
     cell: &plan::Cell,
@@ -105,17 +140,23 @@ pub(crate) fn run_seconds(
     records: &[RunRecord],
     elsewhere: &[RunRecord],
 ) -> Option<f64> {
+    let context = flag_value(cell, "--context");
+    // Built only as far as a tier is needed: most cells stop at the first.
+    let tier = |i: usize| match i {
+        0 => at_context(records, context),
+        1 => at_context(elsewhere, context),
+        2 => records.iter().collect(),
+        _ => elsewhere.iter().collect(),
+    };
     let own = |method: Method| {
-        let rate = steps_per_second(method, &preset.network, records)
-            .or_else(|| steps_per_second(method, &preset.network, elsewhere))?;
+        let rate = (0..4).find_map(|i| steps_per_second(method, &preset.network, &tier(i)))?;
         let episodes = paper_episodes(cell);
         let evaluation = if episodes == 0 {
             0.0
         } else {
-            let per_episode =
-                paper_episode_seconds(method, &cell.dataset, &preset.network, records).or_else(
-                    || paper_episode_seconds(method, &cell.dataset, &preset.network, elsewhere),
-                )?;
+            let per_episode = (0..4).find_map(|i| {
+                paper_episode_seconds(method, &cell.dataset, &preset.network, &tier(i))
+            })?;
             episodes as f64 * per_episode
         };
         Some(preset.schedule(method).steps as f64 / rate + evaluation)
@@ -364,6 +405,69 @@ mod tests {
     use crate::ablate::presets::preset;
     use crate::ablate::report::record_of;
     use crate::ablate::tables::table;
+
+    /// A finished run of `table`'s (`row`, `column`) that took `wall_seconds`, keyed as
+    /// `ablate` keys it, with the context length its configuration recorded.
+    fn finished(table: &Table, row: &str, column: &str, wall_seconds: f64) -> RunRecord {
+        let quick = preset("quick").unwrap();
+        let cell = table.cell(row, column).unwrap();
+        let mut r = record_of(table, row, column, 0, &quick);
+        r.wall_seconds = wall_seconds;
+        r.run_key = Some(plan::run_key(cell, 0, &quick));
+        let context: u64 = flag_value(cell, "--context").map_or(10, |k| k.parse().unwrap());
+        r.train_result = serde_json::json!({ "config": { "context": context } });
+        r
+    }
+
+    #[test]
+    fn a_run_is_timed_from_the_runs_at_its_own_context_length() {
+        let quick = preset("quick").unwrap();
+        let horizon = table("horizon").unwrap();
+        let steps = quick.schedule(Method::Qt).steps as f64;
+        let seconds = |column: &str, records: &[RunRecord], elsewhere: &[RunRecord]| {
+            let cell = horizon.cell("QT", column).unwrap();
+            run_seconds(&horizon, cell, &quick, records, elsewhere).unwrap()
+        };
+        let records = [
+            finished(&horizon, "QT", "K 10", 100.0),
+            finished(&horizon, "QT", "K 80", 4000.0),
+        ];
+        assert!((seconds("K 10", &records, &[]) - 100.0).abs() < 1e-6);
+        assert!((seconds("K 80", &records, &[]) - 4000.0).abs() < 1e-6);
+        // No run at K 20 anywhere: every QT run's mean speed.
+        let mean_rate = (steps / 100.0 + steps / 4000.0) / 2.0;
+        assert!((seconds("K 20", &records, &[]) - steps / mean_rate).abs() < 1e-6);
+        // A run at K 20 in another table counts before this table's runs at other lengths.
+        let elsewhere = [finished(&horizon, "QT", "K 20", 300.0)];
+        assert!((seconds("K 20", &records, &elsewhere) - 300.0).abs() < 1e-6);
+        // DT has no run: its time is unknown, not borrowed from QT.
+        let dt = horizon.cell("DT", "K 80").unwrap();
+        assert_eq!(run_seconds(&horizon, dt, &quick, &records, &[]), None);
+        // A record without its run key still says what context it trained at.
+        let mut keyless = finished(&horizon, "QT", "K 80", 50.0);
+        keyless.run_key = None;
+        assert!((seconds("K 80", &[keyless], &records) - 50.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_run_at_the_default_context_is_not_timed_from_runs_that_set_one() {
+        let quick = preset("quick").unwrap();
+        let horizon = table("horizon").unwrap();
+        let stitching = table("stitching").unwrap();
+        let cell = stitching.cell("umaze", "QT").unwrap();
+        let seconds = |records: &[RunRecord], elsewhere: &[RunRecord]| {
+            run_seconds(&stitching, cell, &quick, records, elsewhere).unwrap()
+        };
+        let k80 = finished(&horizon, "QT", "K 80", 4000.0);
+        let own = finished(&stitching, "umaze", "QT", 100.0);
+        assert!((seconds(&[own], std::slice::from_ref(&k80)) - 100.0).abs() < 1e-6);
+        // Elsewhere: the run that set no context, also one older than run keys, not K 80's.
+        let mut keyless = finished(&stitching, "umaze", "QT", 200.0);
+        keyless.run_key = None;
+        assert!((seconds(&[], &[k80.clone(), keyless]) - 200.0).abs() < 1e-6);
+        // With only the K 80 run, it is the last resort rather than "unknown".
+        assert!((seconds(&[], &[k80]) - 4000.0).abs() < 1e-6);
+    }
 
     #[test]
     fn the_listing_counts_the_runs_of_marked_cells() {
