@@ -6,6 +6,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
+use qtbench_agent::Method;
 
 use crate::ablate::listing::runs_left;
 use crate::ablate::options::Options;
@@ -80,7 +81,9 @@ pub fn slurm_time(seconds: u64) -> String {
     )
 }
 
-/// The estimated seconds of each of `count` shards' runs left, side by side `jobs` at a time.
+/// The estimated seconds of each of `count` shards' runs left, `jobs` workers side by side
+/// taking them as `ablate`'s do: in `left`'s order, each run to the first worker free. A
+/// shard lasts at least its longest run, however many workers it has.
 fn shard_seconds(
     left: &[(plan::Run, f64)],
     all: &[plan::Run],
@@ -90,23 +93,28 @@ fn shard_seconds(
     (1..=count)
         .map(|index| {
             let mine = plan::shard(all.to_vec(), index, count);
-            let total: f64 = left
-                .iter()
-                .filter(|(run, _)| mine.contains(run))
-                .map(|(_, s)| s)
-                .sum();
-            total / jobs as f64
+            let mut free_at = vec![0.0_f64; jobs];
+            for (_, seconds) in left.iter().filter(|(run, _)| mine.contains(run)) {
+                let first_free = free_at
+                    .iter_mut()
+                    .min_by(|a, b| a.total_cmp(b))
+                    .expect("at least one job");
+                *first_free += seconds;
+            }
+            free_at.into_iter().fold(0.0, f64::max)
         })
         .collect()
 }
 
-/// Sizes the array from the runs left and their estimated seconds.
+/// Sizes the array from the runs left and their estimated seconds; `trains_stage` says which
+/// runs a task's queue takes first (CQL's, whose stage QDT reads).
 pub fn size_array(
     all: &[plan::Run],
     left: &[(plan::Run, Option<f64>)],
     shards: Option<usize>,
     time: Option<u64>,
     cpus: usize,
+    trains_stage: impl Fn(&plan::Run) -> bool,
 ) -> Result<ArrayPlan> {
     if cpus == 0 {
         bail!("--cpus-per-task must be at least 1");
@@ -118,6 +126,13 @@ pub fn size_array(
         .iter()
         .map(|(r, s)| s.map(|s| (r.clone(), s)))
         .collect();
+    // In the order a task's queue takes them (stably, as `RunQueue` does).
+    let known = known.map(|runs| {
+        let (mut first, rest): (Vec<_>, Vec<_>) =
+            runs.into_iter().partition(|(run, _)| trains_stage(run));
+        first.extend(rest);
+        first
+    });
     let task_time = |slowest: f64| {
         let seconds = (slowest * TIME_MARGIN + TASK_OVERHEAD_SECONDS).ceil() as u64;
         seconds.div_ceil(60) * 60
@@ -150,9 +165,14 @@ pub fn size_array(
                     task_time(slowest) <= limit
                 })
                 .ok_or_else(|| {
+                    let longest = known.iter().map(|(_, s)| *s).fold(0.0, f64::max);
                     anyhow!(
-                        "even one run a task does not fit --time {} by the cost model; give more time",
-                        slurm_time(limit)
+                        "no array fits --time {}: the longest run left takes ≈ {} by the cost \
+                         model, so a task needs --time {} or more (× {TIME_MARGIN} + {} min)",
+                        slurm_time(limit),
+                        slurm_time(longest.round() as u64),
+                        slurm_time(task_time(longest)),
+                        TASK_OVERHEAD_SECONDS / 60.0
                     )
                 })?
         }
@@ -192,7 +212,9 @@ pub fn script(
         .map_err(|e| anyhow!(e))?;
     let left = runs_left(&options.results, table, preset)?;
     let all = plan::plan(table, preset);
-    let array = size_array(&all, &left, args.shards, time, args.cpus_per_task)?;
+    let array = size_array(&all, &left, args.shards, time, args.cpus_per_task, |run| {
+        table.cells[run.cell].method == Method::Cql
+    })?;
     let ablate = crate::provenance::this_binary()?;
     let mut command = vec![
         quoted(&ablate.display().to_string()),
@@ -326,31 +348,69 @@ mod tests {
         (0..n).map(|cell| Run { cell, seed: 0 }).collect()
     }
 
+    /// No run trains a stage.
+    fn none(_: &Run) -> bool {
+        false
+    }
+
+    #[test]
+    fn a_shard_lasts_as_its_workers_take_its_runs_and_at_least_its_longest_run() {
+        let timed = |all: &[Run], seconds: &[f64]| -> Vec<(Run, Option<f64>)> {
+            all.iter()
+                .cloned()
+                .zip(seconds.iter().map(|&s| Some(s)))
+                .collect()
+        };
+        // One long run on two CPUs takes as long as on one: it trains on one worker.
+        let one = runs(1);
+        let plan = size_array(&one, &timed(&one, &[5750.0]), Some(1), None, 2, none).unwrap();
+        assert_eq!(plan.slowest_shard_seconds, 5750.0);
+        // Three long runs on two workers: two side by side, then the third alone.
+        let three = runs(3);
+        let left = timed(&three, &[5750.0; 3]);
+        let plan = size_array(&three, &left, Some(1), None, 2, none).unwrap();
+        assert_eq!(plan.slowest_shard_seconds, 11500.0);
+        // A stage-training run goes first: the 200 s one starts at once, the two 100 s ones
+        // follow on the other worker.
+        let left = timed(&three, &[100.0, 100.0, 200.0]);
+        let plan = size_array(&three, &left, Some(1), None, 2, none).unwrap();
+        assert_eq!(plan.slowest_shard_seconds, 300.0);
+        let plan = size_array(&three, &left, Some(1), None, 2, |r: &Run| r.cell == 2).unwrap();
+        assert_eq!(plan.slowest_shard_seconds, 200.0);
+    }
+
     #[test]
     fn the_array_is_the_fewest_tasks_that_fit_and_each_tasks_time_covers_its_shard() {
         let all = runs(8);
         // Eight runs of 900 s, two side by side: one task is 3600 s of runs.
         let left: Vec<(Run, Option<f64>)> = all.iter().map(|r| (r.clone(), Some(900.0))).collect();
-        let one = size_array(&all, &left, Some(1), None, 2).unwrap();
+        let one = size_array(&all, &left, Some(1), None, 2, none).unwrap();
         assert_eq!(one.slowest_shard_seconds, 3600.0);
         assert_eq!(one.task_seconds, 3600 * 3 / 2 + 60);
         // At most 90 min a task: one shard needs 3600 × 1.5 + 60 = 5460 s, two (1800 s) fit.
-        let fit = size_array(&all, &left, None, Some(5400), 2).unwrap();
+        let fit = size_array(&all, &left, None, Some(5400), 2, none).unwrap();
         assert_eq!((fit.shards, fit.task_seconds), (2, 5400));
         assert_eq!(fit.slowest_shard_seconds, 1800.0);
         // Finished runs cost nothing: only the left ones count.
         let some_left = vec![left[0].clone(), left[1].clone()];
-        let small = size_array(&all, &some_left, Some(4), None, 1).unwrap();
+        let small = size_array(&all, &some_left, Some(4), None, 1, none).unwrap();
         assert_eq!(small.slowest_shard_seconds, 900.0);
         assert_eq!(small.runs_left, 2);
-        // A time no single run fits is refused, as is an unknown cost without both sizes.
-        assert!(size_array(&all, &left, None, Some(60), 2).is_err());
+        // A time no single run fits is refused, naming the time that would do, as is an
+        // unknown cost without both sizes.
+        let err = size_array(&all, &left, None, Some(60), 2, none).unwrap_err();
+        assert!(
+            err.to_string().contains("≈ 0-00:15:00")
+                && err.to_string().contains("--time 0-00:24:00 or more"),
+            "{err}"
+        );
+        assert!(size_array(&all, &left, None, Some(1440), 2, none).is_ok());
         let unknown = vec![(all[0].clone(), None)];
-        let err = size_array(&all, &unknown, Some(2), None, 2).unwrap_err();
+        let err = size_array(&all, &unknown, Some(2), None, 2, none).unwrap_err();
         assert!(err.to_string().contains("--shards and --time"), "{err}");
-        let given = size_array(&all, &unknown, Some(2), Some(600), 2).unwrap();
+        let given = size_array(&all, &unknown, Some(2), Some(600), 2, none).unwrap();
         assert_eq!((given.shards, given.task_seconds), (2, 600));
-        assert!(size_array(&all, &left, Some(0), None, 2).is_err());
-        assert!(size_array(&all, &left, Some(1), None, 0).is_err());
+        assert!(size_array(&all, &left, Some(0), None, 2, none).is_err());
+        assert!(size_array(&all, &left, Some(1), None, 0, none).is_err());
     }
 }
