@@ -9,6 +9,8 @@
 
 use std::collections::VecDeque;
 
+use qtbench_agent::Method;
+
 /// A shared stage: the dataset and seed whose CQL run CQL and QDT both read.
 pub(crate) type StageKey = (String, u64);
 
@@ -21,6 +23,23 @@ pub(crate) trait Staged {
     fn trains_stage(&self) -> bool;
 }
 
+/// Whether a run of `method` trains a stage as its result (CQL's, which QDT reads).
+pub(crate) fn trains_stage(method: Method) -> bool {
+    method == Method::Cql
+}
+
+/// `order` with the runs that train a stage moved to the front, stably: the order workers
+/// take runs in (and `ablate slurm` times a shard by).
+pub(crate) fn stage_trainers_first<T>(
+    order: impl IntoIterator<Item = T>,
+    trains_stage: impl Fn(&T) -> bool,
+) -> VecDeque<T> {
+    let (mut first, rest): (VecDeque<T>, VecDeque<T>) =
+        order.into_iter().partition(|run| trains_stage(run));
+    first.extend(rest);
+    first
+}
+
 /// Runs in the order workers take them, and the stages being trained right now.
 pub(crate) struct RunQueue<T> {
     waiting: VecDeque<T>,
@@ -28,13 +47,10 @@ pub(crate) struct RunQueue<T> {
 }
 
 impl<T: Staged> RunQueue<T> {
-    /// The runs in `order`, stage-training runs moved to the front (stably).
+    /// The runs in `order`, stage-training runs moved to the front ([`stage_trainers_first`]).
     pub(crate) fn new(order: impl IntoIterator<Item = T>) -> Self {
-        let (mut first, rest): (VecDeque<T>, VecDeque<T>) =
-            order.into_iter().partition(|job| job.trains_stage());
-        first.extend(rest);
         Self {
-            waiting: first,
+            waiting: stage_trainers_first(order, T::trains_stage),
             training: Vec::new(),
         }
     }

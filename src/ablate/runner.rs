@@ -10,11 +10,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
-use qtbench_agent::{DeviceChoice, Method};
+use qtbench_agent::DeviceChoice;
 use qtbench_datasets::format::write_atomic;
 
 use crate::ablate::options::Options;
-use crate::ablate::queue::{RunQueue, StageKey, Staged};
+use crate::ablate::queue::{self, RunQueue, StageKey, Staged};
 use crate::ablate::report::{self, RunRecord};
 use crate::ablate::{self as plan, Preset, Run, Table};
 use crate::ablate::{report_aggregate, report_protocol};
@@ -200,7 +200,7 @@ impl Staged for Job<'_> {
     }
 
     fn trains_stage(&self) -> bool {
-        self.table.cells[self.run.cell].method == Method::Cql
+        queue::trains_stage(self.table.cells[self.run.cell].method)
     }
 }
 

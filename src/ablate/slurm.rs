@@ -6,10 +6,10 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
-use qtbench_agent::Method;
 
 use crate::ablate::listing::runs_left;
 use crate::ablate::options::Options;
+use crate::ablate::queue;
 use crate::ablate::{self as plan, Preset, Table};
 
 /// Seconds added to every task for starting, loading data and writing the report.
@@ -126,12 +126,11 @@ pub fn size_array(
         .iter()
         .map(|(r, s)| s.map(|s| (r.clone(), s)))
         .collect();
-    // In the order a task's queue takes them (stably, as `RunQueue` does).
+    // In the order a task's queue takes them.
     let known = known.map(|runs| {
-        let (mut first, rest): (Vec<_>, Vec<_>) =
-            runs.into_iter().partition(|(run, _)| trains_stage(run));
-        first.extend(rest);
-        first
+        Vec::from(queue::stage_trainers_first(runs, |(run, _)| {
+            trains_stage(run)
+        }))
     });
     let task_time = |slowest: f64| {
         let seconds = (slowest * TIME_MARGIN + TASK_OVERHEAD_SECONDS).ceil() as u64;
@@ -213,7 +212,7 @@ pub fn script(
     let left = runs_left(&options.results, table, preset)?;
     let all = plan::plan(table, preset);
     let array = size_array(&all, &left, args.shards, time, args.cpus_per_task, |run| {
-        table.cells[run.cell].method == Method::Cql
+        queue::trains_stage(table.cells[run.cell].method)
     })?;
     let ablate = crate::provenance::this_binary()?;
     let mut command = vec![
